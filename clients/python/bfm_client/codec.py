@@ -1,0 +1,67 @@
+"""The wire format shared by the client and the server: JSON for small bodies, msgpack for arrays.
+
+In msgpack, a numpy array travels as a map {"__ndarray__": true, "dtype": "<f4", "shape": [...], "data": <raw
+bytes>}: no copy through Python floats and exact float32 round trips. Only plain numeric dtypes are accepted in
+either direction; there is no pickle anywhere.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+import numpy as np
+
+MSGPACK = "application/msgpack"
+JSON = "application/json"
+_ALLOWED_KINDS = "biuf"  # bool, signed, unsigned, float
+
+
+def _encode_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind not in _ALLOWED_KINDS:
+            raise TypeError(f"cannot encode an array of dtype {obj.dtype}")
+        array = np.ascontiguousarray(obj)
+        return {"__ndarray__": True, "dtype": array.dtype.str, "shape": list(array.shape), "data": array.tobytes()}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode an object of type {type(obj).__name__}")
+
+
+def _decode_hook(obj: dict) -> Any:
+    if obj.get("__ndarray__") is not True:
+        return obj
+    dtype = np.dtype(obj["dtype"])
+    if dtype.kind not in _ALLOWED_KINDS:
+        raise ValueError(f"array dtype {dtype} is not allowed")
+    shape = tuple(int(n) for n in obj["shape"])
+    data = obj["data"]
+    if len(data) != dtype.itemsize * int(np.prod(shape, dtype=np.int64)):
+        raise ValueError(f"array data has {len(data)} bytes, dtype {dtype} and shape {shape} need another size")
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
+def packb(obj: Any) -> bytes:
+    """Encode a JSON-like object whose leaves may be numpy arrays."""
+    return msgpack.packb(obj, default=_encode_default, use_bin_type=True)
+
+
+def unpackb(data: bytes) -> Any:
+    """Decode `packb` output; arrays come back as read-only numpy arrays over the message's bytes."""
+    try:
+        return msgpack.unpackb(data, object_hook=_decode_hook, raw=False, strict_map_key=True)
+    except (ValueError, TypeError, KeyError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as error:
+        raise ValueError(f"invalid msgpack body: {error}") from None
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Replace numpy arrays and scalars by lists and numbers, for a JSON body."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    return obj

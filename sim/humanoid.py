@@ -1,0 +1,385 @@
+"""The humanoid backend protocol, the dm_control suite humanoid backend (torque or PD actuation) and the registry.
+
+Units: metres, seconds, radians. The model is the dm_control suite's `humanoid.xml` (Apache-2.0): 21 hinge
+joints under a free root (nq 28, nv 27), physics timestep 5 ms, control every 25 ms (5 substeps, 40 Hz).
+
+Actuation modes:
+- `torque`: the suite's own motors; the action is the suite's ctrl in [-1, 1] (torque = gear x ctrl).
+- `pd`: the suite's motors are replaced at load time (MjSpec) by MuJoCo position actuators on the same joints,
+  so the PD torque is computed inside every physics substep at no Python cost. An action a in [-1, 1]^21 sets
+  target = standing angle + a x pd_scale x half the joint's range, clipped to the range. Gains, per motor of
+  gear g: kp = 16 g (N m / rad), ankles 3 x that (48 g); kd = 0.1 g (N m s / rad); torque clipped to +/- g
+  (the suite motor's limit) through `forcerange`. With these a zero action holds the default stand (tested).
+  `ctrl` (what rewards with a control term see) is the applied torque divided by the gear: exactly the ctrl
+  in [-1, 1] that the suite's motors would need to apply the same torques.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import mujoco
+import numpy as np
+
+from sim.features import FeatureReader, Features
+
+CONTROL_DT = 0.025  # s, the suite's _CONTROL_TIMESTEP
+PD_KP_PER_GEAR = 16.0  # kp / gear
+PD_ANKLE_KP_FACTOR = 3.0  # ankles stiffer: they carry the whole stand
+PD_KD_PER_GEAR = 0.1  # kd / gear
+DEFAULT_PD_SCALE = 1.0
+GROUND_CLEARANCE = 0.001  # m left between the lowest geom and the floor when a pose is placed
+
+Init = Literal["default", "random", "fall"] | tuple[np.ndarray, np.ndarray]
+
+
+class SimulationError(RuntimeError):
+    """MuJoCo became unstable (a warning was raised or the state is not finite); the state is unusable."""
+
+
+@runtime_checkable
+class Humanoid(Protocol):
+    """What every humanoid backend offers to the service and to training."""
+
+    obs_dim: int
+    action_dim: int
+    control_dt: float
+    model: mujoco.MjModel
+    body_names: list[str]
+
+    def spec(self) -> dict[str, Any]: ...
+    def reset(self, seed: int | None = None, init: Init = "default") -> np.ndarray: ...
+    def step(self, action: np.ndarray) -> np.ndarray: ...
+    def observation(self) -> np.ndarray: ...
+    def get_state(self) -> tuple[np.ndarray, np.ndarray]: ...
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None: ...
+    def observation_from_state(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray: ...
+
+
+def load_suite_model(actuation: Literal["torque", "pd"] = "torque") -> mujoco.MjModel:
+    """The suite humanoid MjModel; under `pd` its motors become position actuators (see module docstring)."""
+    from dm_control.suite import humanoid as suite_humanoid
+
+    xml, assets = suite_humanoid.get_model_and_assets()
+    if actuation == "torque":
+        return mujoco.MjModel.from_xml_string(xml, assets)
+    spec = mujoco.MjSpec.from_string(_inline_includes(xml, assets))
+    to_rad = np.pi / 180 if spec.compiler.degree else 1.0  # spec ranges are as written in the XML
+    joint_range = {j.name: to_rad * np.asarray(j.range, np.float64) for j in spec.joints if j.name != "root"}
+    for act in spec.actuators:
+        gear = float(act.gear[0])
+        kp = PD_KP_PER_GEAR * gear * (PD_ANKLE_KP_FACTOR if "ankle" in act.target else 1.0)
+        act.set_to_position(kp=kp, kv=PD_KD_PER_GEAR * gear)
+        act.gear[0] = 1.0
+        act.ctrllimited = 1
+        act.ctrlrange = joint_range[act.target]
+        act.forcelimited = 1
+        act.forcerange = np.array([-gear, gear])
+    return spec.compile()
+
+
+def _inline_includes(xml: bytes | str, assets: dict[str, bytes]) -> str:
+    """The suite XML with its `<include file=...>` elements replaced by the files' contents."""
+    text = xml.decode() if isinstance(xml, bytes) else xml
+    for name, content in assets.items():
+        body = content.decode() if isinstance(content, bytes) else content
+        body = re.sub(r"<!--.*?-->", "", body, flags=re.S)
+        body = re.sub(r"^\s*<mujoco[^>]*>|</mujoco>\s*$", "", body.strip())
+        text = text.replace(f'<include file="{name}"/>', body)
+    return text
+
+
+def lowest_point(model: mujoco.MjModel, data: mujoco.MjData) -> float:
+    """Height of the lowest point of any body geom (capsules and spheres; the floor plane excluded)."""
+    lowest = np.inf
+    for g in range(model.ngeom):
+        gtype = model.geom_type[g]
+        radius = model.geom_size[g, 0]
+        centre = data.geom_xpos[g]
+        if gtype == mujoco.mjtGeom.mjGEOM_PLANE:
+            continue
+        if gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            axis_z = data.geom_xmat[g, 8]  # world z of the capsule's axis
+            z = centre[2] - abs(axis_z) * model.geom_size[g, 1] - radius
+        else:  # spheres (the only other kind in this model); bounding radius as a fallback
+            z = centre[2] - (radius if gtype == mujoco.mjtGeom.mjGEOM_SPHERE else model.geom_rbound[g])
+        lowest = min(lowest, z)
+    return float(lowest)
+
+
+@dataclasses.dataclass(frozen=True)
+class DMCHumanoidSpec:
+    """Parameters of the dm_control humanoid backend (what `spec()` records in a checkpoint)."""
+
+    actuation: Literal["torque", "pd"] = "pd"
+    pd_scale: float = DEFAULT_PD_SCALE
+
+    def __post_init__(self) -> None:
+        if self.actuation not in ("torque", "pd"):
+            raise ValueError(f"actuation must be 'torque' or 'pd', got {self.actuation!r}")
+        if not (isinstance(self.pd_scale, (int, float)) and 0 < self.pd_scale <= 10):
+            raise ValueError(f"pd_scale must be a number in (0, 10], got {self.pd_scale!r}")
+
+
+class DMCHumanoid:
+    """The dm_control suite humanoid with the suite's exact 67-dim observation."""
+
+    backend_id = "dmc_humanoid"
+
+    def __init__(self, actuation: Literal["torque", "pd"] = "pd", pd_scale: float = DEFAULT_PD_SCALE):
+        self._params = DMCHumanoidSpec(actuation=actuation, pd_scale=float(pd_scale))
+        self.model = load_suite_model(actuation)
+        self.data = mujoco.MjData(self.model)
+        self._scratch = mujoco.MjData(self.model)  # for pure evaluations of other states
+        self._reader = FeatureReader(self.model)
+        m = self.model
+        self.nq, self.nv, self.nu = m.nq, m.nv, m.nu
+        self.obs_dim = 67
+        self.action_dim = m.nu
+        self.control_dt = CONTROL_DT
+        self.n_substeps = int(round(CONTROL_DT / m.opt.timestep))
+        self.body_names = [m.body(i).name for i in range(1, m.nbody)]  # without the world body
+        self.joint_names = [m.joint(i).name for i in range(1, m.njnt)]  # hinges, in qpos order
+        self.actuator_names = [m.actuator(i).name for i in range(m.nu)]  # action order
+        self.actuator_qpos = m.jnt_qposadr[m.actuator_trnid[:, 0]]  # qpos index driven by each actuator
+        self.joint_range = m.jnt_range[m.actuator_trnid[:, 0]].copy()  # per actuator, radians
+        self.motor_gear = _suite_gears(self.actuator_names)  # torque limit per actuator
+        self.standing_qpos = _standing_qpos(m)
+        self.standing_angles = self.standing_qpos[self.actuator_qpos].copy()
+        self._half_range = 0.5 * (self.joint_range[:, 1] - self.joint_range[:, 0])
+        self._rng = np.random.default_rng()
+        self.reset()
+
+    # ---- description -------------------------------------------------------------------------------------
+    @property
+    def actuation(self) -> str:
+        return self._params.actuation
+
+    @property
+    def pd_scale(self) -> float:
+        return self._params.pd_scale
+
+    def spec(self) -> dict[str, Any]:
+        """The JSON-able dict that recreates this backend through `make_backend`."""
+        return {"id": self.backend_id, **dataclasses.asdict(self._params)}
+
+    def __repr__(self) -> str:
+        return f"DMCHumanoid(actuation={self.actuation!r}, pd_scale={self.pd_scale})"
+
+    # ---- actions -----------------------------------------------------------------------------------------
+    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
+        """The MuJoCo ctrl for an action: itself (clipped) under torque, joint targets (radians) under pd."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.action_dim,):
+            raise ValueError(f"action must have shape ({self.action_dim},), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("action contains NaN or inf")
+        a = np.clip(a, -1.0, 1.0)
+        if self.actuation == "torque":
+            return a
+        target = self.standing_angles + a * self.pd_scale * self._half_range
+        return np.clip(target, self.joint_range[:, 0], self.joint_range[:, 1])
+
+    def targets_to_action(self, targets: np.ndarray) -> np.ndarray:
+        """The pd action whose joint targets are `targets` (radians per actuator), clipped to [-1, 1]."""
+        if self.actuation != "pd":
+            raise ValueError("targets_to_action needs pd actuation")
+        a = (np.asarray(targets, np.float64) - self.standing_angles) / (self.pd_scale * self._half_range)
+        return np.clip(a, -1.0, 1.0)
+
+    @property
+    def ctrl(self) -> np.ndarray:
+        """The last applied control as the suite's motors would see it, in [-1, 1] (see module docstring)."""
+        if self.actuation == "torque":
+            return self.data.ctrl.copy()
+        return self.data.actuator_force / self.motor_gear
+
+    # ---- simulation --------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, init: Init = "default") -> np.ndarray:
+        """Start an episode from `init` and return the observation.
+
+        `default`: the standing pose, feet on the floor, at rest. `random`: the suite's initial state (joints
+        uniform in their ranges, root orientation random, torso origin at 1.5 m, collision-free, at rest).
+        `fall`: the stand tipped over by 15-45 degrees in a random direction with random joint noise and
+        velocities (recovery starts). `(qpos, qvel)`: that state.
+        """
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        mujoco.mj_resetData(self.model, self.data)
+        if isinstance(init, tuple):
+            qpos, qvel = init
+        elif init == "default":
+            qpos, qvel = self.standing_qpos.copy(), np.zeros(self.nv)
+        elif init == "random":
+            qpos, qvel = self._random_init(), np.zeros(self.nv)
+        elif init == "fall":
+            qpos, qvel = self._fall_init()
+        else:
+            raise ValueError(f"init must be 'default', 'random', 'fall' or a (qpos, qvel) tuple, got {init!r}")
+        self._zero_action_ctrl()
+        self.set_state(qpos, qvel)
+        return self.observation()
+
+    def _zero_action_ctrl(self) -> None:
+        self.data.ctrl[:] = self.action_to_ctrl(np.zeros(self.action_dim))
+
+    def _random_init(self) -> np.ndarray:
+        # As dm_control's randomize_limited_and_rotational_joints + the Humanoid task's collision-free loop.
+        d = self._scratch
+        m = self.model
+        while True:
+            qpos = m.qpos0.copy()
+            for j in range(1, m.njnt):
+                qpos[m.jnt_qposadr[j]] = self._rng.uniform(*m.jnt_range[j])
+            quat = self._rng.random(4)
+            qpos[3:7] = quat / np.linalg.norm(quat)
+            d.qpos[:] = qpos
+            d.qvel[:] = 0
+            mujoco.mj_forward(m, d)
+            if d.ncon == 0:
+                return qpos
+
+    def _fall_init(self) -> tuple[np.ndarray, np.ndarray]:
+        m = self.model
+        qpos = self.standing_qpos.copy()
+        joints = self.actuator_qpos
+        noise = self._rng.uniform(-0.2, 0.2, size=joints.size) * self._half_range
+        qpos[joints] = np.clip(qpos[joints] + noise, self.joint_range[:, 0], self.joint_range[:, 1])
+        tilt = self._rng.uniform(np.deg2rad(15), np.deg2rad(45))
+        direction = self._rng.uniform(0, 2 * np.pi)
+        axis = np.array([np.cos(direction), np.sin(direction), 0.0])
+        yaw = self._rng.uniform(-np.pi, np.pi)
+        q_tilt = np.concatenate([[np.cos(tilt / 2)], np.sin(tilt / 2) * axis])
+        q_yaw = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+        quat = np.empty(4)
+        mujoco.mju_mulQuat(quat, q_tilt, q_yaw)
+        qpos[3:7] = quat
+        qpos = place_on_ground(m, self._scratch, qpos)
+        qvel = np.zeros(self.nv)
+        qvel[:3] = 0.3 * axis  # falling along the tilt
+        qvel[6:] = self._rng.normal(0, 0.5, size=self.nv - 6)
+        return qpos, qvel
+
+    def step(self, action: np.ndarray) -> np.ndarray:
+        """Apply `action` for one control step (5 substeps) and return the observation.
+
+        Raises SimulationError if MuJoCo warns (e.g. unstable accelerations) or the state is not finite.
+        """
+        ctrl = self.action_to_ctrl(action)
+        d, m = self.data, self.model
+        d.ctrl[:] = ctrl
+        before = [w.number for w in d.warning]
+        # As dm_control's legacy step: mj_step1 ran for the current state, so finish it, then leave
+        # position/velocity-dependent fields in sync with the new (qpos, qvel).
+        mujoco.mj_step2(m, d)
+        if self.n_substeps > 1:
+            mujoco.mj_step(m, d, self.n_substeps - 1)
+        mujoco.mj_step1(m, d)
+        self._check(before)
+        return self.observation()
+
+    def _check(self, before: list[int]) -> None:
+        d = self.data
+        raised = [mujoco.mjtWarning(i).name for i, w in enumerate(d.warning) if w.number > before[i]]
+        if raised or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            what = ", ".join(raised) if raised else "non-finite qpos/qvel"
+            raise SimulationError(
+                f"simulation became unstable at t={d.time:.3f} s ({what}); the state is invalid: reset the backend"
+            )
+
+    def observation(self) -> np.ndarray:
+        """The suite observation (67, float32) of the current state."""
+        return self._reader.read(self.data).observation()[0]
+
+    def features(self) -> Features:
+        """Features (N=1) of the current state, with the last applied ctrl."""
+        return self._reader.read(self.data, self.ctrl)
+
+    def get_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of (qpos, qvel), float64."""
+        return self.data.qpos.copy(), self.data.qvel.copy()
+
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Set (qpos, qvel) and bring every derived quantity up to date (the root quaternion is normalised)."""
+        qpos = np.asarray(qpos, np.float64)
+        qvel = np.asarray(qvel, np.float64)
+        if qpos.shape != (self.nq,) or qvel.shape != (self.nv,):
+            raise ValueError(f"state must be qpos ({self.nq},) and qvel ({self.nv},), got {qpos.shape}, {qvel.shape}")
+        if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
+            raise ValueError("state contains NaN or inf")
+        d = self.data
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        d.qacc_warmstart[:] = 0
+        for w in d.warning:
+            w.number = 0
+        mujoco.mj_forward(self.model, d)
+
+    # ---- pure evaluations of other states ----------------------------------------------------------------
+    def extract_features(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None = None) -> Features:
+        """Features of N states, computed in a scratch MjData (the running simulation is untouched)."""
+        return self._reader.batch(self._scratch, qpos, qvel, ctrl)
+
+    def observations_from_states(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """Suite observations (N x 67, float32) of N states; pure."""
+        return self.extract_features(qpos, qvel).observation()
+
+    def observation_from_state(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """The suite observation (67, float32) of one state; pure."""
+        return self.observations_from_states(np.asarray(qpos)[None], np.asarray(qvel)[None])[0]
+
+
+def _suite_gears(actuator_names: list[str]) -> np.ndarray:
+    from dm_control.suite import humanoid as suite_humanoid
+
+    xml, assets = suite_humanoid.get_model_and_assets()
+    suite = mujoco.MjModel.from_xml_string(xml, assets)
+    return np.array([suite.actuator(name).gear[0] for name in actuator_names])
+
+
+def place_on_ground(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray) -> np.ndarray:
+    """`qpos` with the root height changed so that the lowest geom is GROUND_CLEARANCE above the floor."""
+    qpos = np.array(qpos, dtype=np.float64)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    qpos[2] += GROUND_CLEARANCE - lowest_point(model, data)
+    return qpos
+
+
+def _standing_qpos(model: mujoco.MjModel) -> np.ndarray:
+    """The default stand: all joint angles zero (the model's reference pose), upright, feet on the floor."""
+    return place_on_ground(model, mujoco.MjData(model), model.qpos0.copy())
+
+
+# ---- registry ----------------------------------------------------------------------------------------------
+def _make_dmc(spec: dict[str, Any]) -> DMCHumanoid:
+    allowed = {f.name for f in dataclasses.fields(DMCHumanoidSpec)}
+    unknown = sorted(set(spec) - allowed)
+    if unknown:
+        raise ValueError(f"unknown dmc_humanoid parameters {unknown}; allowed: {sorted(allowed)}")
+    return DMCHumanoid(**spec)
+
+
+def _make_humenv(spec: dict[str, Any]):
+    from sim.humenv import HumEnvBackend
+
+    return HumEnvBackend(**spec)
+
+
+_BACKENDS = {"dmc_humanoid": _make_dmc, "humenv": _make_humenv}
+
+
+def backend_ids() -> list[str]:
+    """Ids that `make_backend` knows."""
+    return sorted(_BACKENDS)
+
+
+def make_backend(spec: dict[str, Any] | None = None) -> Humanoid:
+    """The backend described by `spec` (e.g. a checkpoint's metadata): {"id": ..., **parameters}."""
+    spec = dict(spec or {"id": "dmc_humanoid"})
+    backend_id = spec.pop("id", None)
+    if backend_id not in _BACKENDS:
+        raise ValueError(f"unknown backend id {backend_id!r}; known ids: {backend_ids()}")
+    return _BACKENDS[backend_id](spec)

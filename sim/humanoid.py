@@ -17,7 +17,9 @@ Actuation modes:
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import re
+from pathlib import Path
 from typing import Any, Literal, Protocol, runtime_checkable
 
 import mujoco
@@ -58,14 +60,22 @@ class Humanoid(Protocol):
     def observation_from_state(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray: ...
 
 
+def suite_model_xml() -> str:
+    """The suite's humanoid.xml with its includes inlined (read from the installed dm_control package).
+
+    Read as files rather than through `dm_control.suite`, whose import initialises a rendering backend.
+    """
+    root = Path(importlib.util.find_spec("dm_control").origin).parent / "suite"
+    assets = {f"./common/{p.name}": p.read_text() for p in (root / "common").glob("*.xml")}
+    return _inline_includes((root / "humanoid.xml").read_text(), assets)
+
+
 def load_suite_model(actuation: Literal["torque", "pd"] = "torque") -> mujoco.MjModel:
     """The suite humanoid MjModel; under `pd` its motors become position actuators (see module docstring)."""
-    from dm_control.suite import humanoid as suite_humanoid
-
-    xml, assets = suite_humanoid.get_model_and_assets()
+    xml = suite_model_xml()
     if actuation == "torque":
-        return mujoco.MjModel.from_xml_string(xml, assets)
-    spec = mujoco.MjSpec.from_string(_inline_includes(xml, assets))
+        return mujoco.MjModel.from_xml_string(xml)
+    spec = mujoco.MjSpec.from_string(xml)
     to_rad = np.pi / 180 if spec.compiler.degree else 1.0  # spec ranges are as written in the XML
     joint_range = {j.name: to_rad * np.asarray(j.range, np.float64) for j in spec.joints if j.name != "root"}
     for act in spec.actuators:
@@ -80,11 +90,9 @@ def load_suite_model(actuation: Literal["torque", "pd"] = "torque") -> mujoco.Mj
     return spec.compile()
 
 
-def _inline_includes(xml: bytes | str, assets: dict[str, bytes]) -> str:
+def _inline_includes(text: str, assets: dict[str, str]) -> str:
     """The suite XML with its `<include file=...>` elements replaced by the files' contents."""
-    text = xml.decode() if isinstance(xml, bytes) else xml
-    for name, content in assets.items():
-        body = content.decode() if isinstance(content, bytes) else content
+    for name, body in assets.items():
         body = re.sub(r"<!--.*?-->", "", body, flags=re.S)
         body = re.sub(r"^\s*<mujoco[^>]*>|</mujoco>\s*$", "", body.strip())
         text = text.replace(f'<include file="{name}"/>', body)
@@ -332,10 +340,7 @@ class DMCHumanoid:
 
 
 def _suite_gears(actuator_names: list[str]) -> np.ndarray:
-    from dm_control.suite import humanoid as suite_humanoid
-
-    xml, assets = suite_humanoid.get_model_and_assets()
-    suite = mujoco.MjModel.from_xml_string(xml, assets)
+    suite = load_suite_model("torque")
     return np.array([suite.actuator(name).gear[0] for name in actuator_names])
 
 

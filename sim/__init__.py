@@ -1,6 +1,7 @@
 """The MuJoCo humanoid: backends (dm_control suite humanoid, optional HumEnv), features, rewards, poses, clips."""
 
 from sim.features import Features, extract_features, features_from_arrays, features_to_arrays
+from sim.poses import get_pose, pose_names, validate_pose
 from sim.rewards import Reward, describe_rewards, parse_reward, reward_names
 from sim.humanoid import DMCHumanoid, Humanoid, SimulationError, backend_ids, make_backend
 
@@ -15,7 +16,10 @@ __all__ = [
     "extract_features",
     "features_from_arrays",
     "features_to_arrays",
+    "get_pose",
     "make_backend",
     "parse_reward",
+    "pose_names",
     "reward_names",
+    "validate_pose",
 ]

@@ -82,13 +82,13 @@ class RaiseArmsParams:
 
 @dataclasses.dataclass(frozen=True)
 class CrouchParams:
-    head_height: float = 1.0  # m, target head height (+/- 0.05)
+    head_height: float = 1.15  # m, target head height (+/- 0.05); the `crouch` pose's
     margin: float = 0.25  # m
 
 
 @dataclasses.dataclass(frozen=True)
 class SitParams:
-    pelvis_height: float = 0.2  # m, pelvis at or below this
+    pelvis_height: float = 0.3  # m, pelvis origin at or below this (0.27 in the `sit` pose)
     head_height: float = 0.8  # m, head at or above this
     margin: float = 0.2  # m
 

@@ -115,7 +115,7 @@ def validate_pose(qpos: np.ndarray) -> list[str]:
     problems = []
     for j in range(1, m.njnt):
         value, (lo, hi) = qpos[m.jnt_qposadr[j]], m.jnt_range[j]
-        if not lo - 1e-9 <= value <= hi + 1e-9:
+        if not lo - 1e-6 <= value <= hi + 1e-6:  # float32 round-off of angles at a limit
             problems.append(f"joint {m.joint(j).name} = {np.rad2deg(value):.1f} deg outside "
                             f"[{np.rad2deg(lo):.1f}, {np.rad2deg(hi):.1f}]")
     d = mujoco.MjData(m)

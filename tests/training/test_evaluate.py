@@ -1,0 +1,113 @@
+"""The evaluation protocol end to end on a tiny random checkpoint: files written, numbers sane, deterministic."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import model
+import sim
+from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig, ModelConfig
+from training.evaluate import EvalConfig, evaluate, main, method_stats
+
+STEPS = 20
+CONFIG = EvalConfig.quick(episode_length=STEPS, random_z=4, goal_states=2, tracking_trajectories=2,
+                          tracking_length=12, tracking_random_z=2, batch_size=48)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A random tiny FB model on the pd backend, with an inference buffer of states from random actions."""
+    env = sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.3})
+    torch.manual_seed(0)
+    hidden = dict(hidden_dim=32, hidden_layers=1)
+    config = ModelConfig(obs_dim=env.obs_dim, action_dim=env.action_dim, seq_length=4, archi=ArchiConfig(
+        z_dim=8, f=ForwardConfig(**hidden), b=BackwardConfig(hidden_dim=32), actor=ActorConfig(**hidden)))
+    folder = tmp_path_factory.mktemp("ckpt") / "tiny"
+    model.BFM(config, model.FBNetworks(config), {"backend": env.spec()}).save(folder)
+    rng = np.random.default_rng(0)
+    rows = {"qpos": [], "qvel": [], "ctrl": [], "action": []}
+    for episode in range(4):
+        env.reset(seed=episode, init="default" if episode % 2 else "random")
+        for _ in range(75):
+            action = rng.uniform(-1, 1, env.action_dim)
+            env.step(action)
+            for name, value in zip(rows, (*env.get_state(), env.ctrl, action)):
+                rows[name].append(value)
+    model.save_inference_buffer(folder, {
+        "qpos": np.array(rows["qpos"], np.float32), "qvel": np.array(rows["qvel"], np.float32),
+        "ctrl": np.array(rows["ctrl"], np.float16), "action": np.array(rows["action"], np.float16)})
+    return folder
+
+
+@pytest.fixture(scope="module")
+def results(checkpoint):
+    return evaluate(checkpoint, CONFIG)
+
+
+def test_writes_json_and_markdown(checkpoint, results):
+    on_disk = json.loads((checkpoint / "eval.json").read_text())
+    assert on_disk["protocol"]["episode_length"] == STEPS
+    assert set(on_disk["start_sets"]) == {"standing", "fallen"}
+    md = (checkpoint / "eval.md").read_text()
+    assert "Zero-shot rewards, standing starts" in md and "Goal reaching, fallen starts" in md and "Tracking" in md
+    assert "±" in md and f"{STEPS} steps" in md
+
+
+def test_every_library_reward_against_every_baseline(results):
+    methods = {"zero_shot", "zero_shot_weighted", "random_actions", "zero_action", "random_z", "random_z_best"}
+    episodes = len(CONFIG.seeds) * CONFIG.episodes
+    for section in results["start_sets"].values():
+        assert set(section["reward"]) == set(sim.reward_names())
+        for cells in section["reward"].values():
+            assert set(cells) == methods
+            for s in cells.values():
+                assert s["n"] == episodes  # the same episodes for every method
+                assert 0 <= min(s["values"]) and max(s["values"]) <= STEPS
+            assert cells["random_z_best"]["mean"] >= cells["random_z"]["mean"] - 1e-9
+        assert set(section["stand_upright"]) == methods
+        assert all(0 <= s["mean"] <= 1 for s in section["stand_upright"].values())
+
+
+def test_standing_starts_are_standing(results):
+    # Zero action under pd holds the stand: a sanity check of the start set and of the reward scoring.
+    standing = results["start_sets"]["standing"]
+    assert standing["stand_upright"]["zero_action"]["mean"] > 0.9
+    assert standing["reward"]["stand"]["zero_action"]["mean"] > 0.8 * STEPS
+
+
+def test_goals_and_tracking(results):
+    goals = results["start_sets"]["standing"]["goal"]
+    assert {f"pose/{name}" for name in sim.pose_names()} <= set(goals)
+    assert sum(name.startswith("buffer_") for name in goals) == CONFIG.goal_states
+    for metrics in goals.values():
+        assert set(metrics) == {"joint_end", "joint_best", "height_end", "height_best"}
+        for method, s in metrics["joint_end"].items():
+            assert s["mean"] >= metrics["joint_best"][method]["mean"] - 1e-6 >= -1e-6
+        assert metrics["joint_end"]["random_z_best"]["mean"] <= metrics["joint_end"]["random_z"]["mean"] + 1e-9
+    tracking = results["tracking"]
+    assert sum(name.startswith("sim/") for name in tracking) == CONFIG.tracking_trajectories
+    for ref in tracking.values():
+        assert {"zero_shot", "hold_first_pose", "first_pose_static", "zero_action", "random_z"} <= set(ref["joint"])
+        assert all(s["mean"] >= 0 and np.isfinite(s["mean"]) for s in ref["joint"].values())
+
+
+def test_deterministic_for_a_seed(checkpoint, results):
+    again = evaluate(checkpoint, EvalConfig.quick(**{**CONFIG.__dict__, "write": False, "start_sets": ("fallen",)}))
+    assert again["start_sets"]["fallen"] == results["start_sets"]["fallen"]
+
+
+def test_method_stats_best_of_is_picked_after_the_fact():
+    rz = np.array([[[1.0, 3.0], [5.0, 5.0], [0.0, 2.0]]])  # 1 seed x 3 latents x 2 episodes
+    out = method_stats({"x": np.array([1.0, 2.0])}, rz, higher_is_better=True)
+    assert out["random_z_best"]["values"] == [5.0, 5.0]
+    assert out["random_z"]["values"] == pytest.approx([2.0, 10 / 3], abs=1e-4)
+    assert method_stats({}, rz, higher_is_better=False)["random_z_best"]["values"] == [0.0, 2.0]
+
+
+def test_cli_quick(checkpoint, capsys):
+    main([str(checkpoint), "--quick", "--episodes", "1", "--episode-length", "5", "--rewards", "stand", "walk",
+          "--random-z", "2", "--no-write"])
+    out = capsys.readouterr().out
+    assert "| stand |" in out and "| walk |" in out

@@ -1,0 +1,499 @@
+"""The evaluation protocol of a checkpoint: zero-shot rewards, goal reaching and tracking against baselines.
+
+    python -m training.evaluate CHECKPOINT [--quick] [--episodes N] [--episode-length T] [--seeds 0 1 2]
+
+writes `eval.json` (every number, per episode) and `eval.md` (compact tables) into the checkpoint folder.
+
+One protocol for every method: the same start states (several episodes per seed, two start sets reported
+apart: `standing`, the default stand with small noise, and `fallen`, the suite's random reset), the same
+episode length, mean and std over episodes. Baselines: uniform random actions, zero action (under `pd` it
+holds the stand, so standing starts are easy to game), pi_z with random z (mean over the z) and the best of the
+random z picked after the fact (an oracle of what the latent space already does).
+
+Everything is rolled out by one engine (`Engine.run`): a batch of environments stepped together with one
+batched actor call per step. The baselines do not depend on the reward, so they are rolled out once per start
+set with every reward scored from each step's features; goal distances come from the same recorded states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import model
+import sim
+from sim.features import concatenate_features
+
+START_SETS = ("standing", "fallen")
+UPRIGHT_HEAD_HEIGHT = 1.2  # m: `stand` also reports the fraction of steps with the head above this
+RANDOM_Z = "random_z"
+RANDOM_Z_BEST = "random_z_best"
+ZERO_SHOT = ("zero_shot", "zero_shot_weighted")  # z from the buffer: plain and reward-weighted sums of B
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 4  # per seed and start set
+    episode_length: int = 300  # control steps (40 Hz: 7.5 s)
+    seeds: tuple[int, ...] = (0, 1, 2)  # vary start states, random actions and the random z
+    start_sets: tuple[str, ...] = START_SETS
+    rewards: tuple[Any, ...] = ()  # library names or reward specs; empty: every library reward
+    random_z: int = 32  # random latents per seed for the random-z baselines
+    goal_states: int = 20  # buffer states held out (not used for reward inference) as goals
+    tracking_trajectories: int = 10  # simulator trajectories tracked besides the shipped clips
+    tracking_length: int = 200  # frames tracked per clip or trajectory, at most
+    tracking_random_z: int = 8  # random latents per seed for the tracking baseline
+    qpos_noise: float = 0.02  # rad, std of the joint-angle noise of standing (and tracking) starts
+    qvel_noise: float = 0.05  # std of the velocity noise of those starts
+    batch_size: int = 128  # environments stepped together
+    write: bool = True  # write eval.json and eval.md into the checkpoint folder
+
+    @classmethod
+    def quick(cls, **overrides: Any) -> EvalConfig:
+        """A cut-down protocol for periodic logging during training (tens of seconds on 2 cores)."""
+        base = dict(episodes=2, episode_length=100, seeds=(0,), random_z=8, goal_states=4, tracking_trajectories=2,
+                    tracking_length=60, tracking_random_z=2)
+        return cls(**{**base, **overrides})
+
+
+# ---- the rollout engine ---------------------------------------------------------------------------------------
+@dataclass
+class Group:
+    """Episodes of one method: start states, and either latents for pi_z or open-loop actions."""
+
+    qpos: np.ndarray  # n x nq
+    qvel: np.ndarray  # n x nv
+    z: np.ndarray | None = None  # n x z_dim, or n x T x z_dim (one latent per step: tracking)
+    actions: np.ndarray | None = None  # n x T x action_dim, or n x 1 x action_dim (held constant)
+
+
+@dataclass
+class Trace:
+    """What an episode visited: states from the start on, and every reward of each state reached."""
+
+    qpos: np.ndarray  # n x (T+1) x nq, float32; [:, 0] is the start
+    qvel: np.ndarray  # n x (T+1) x nv, float32
+    reward: np.ndarray  # n x T x R, reward of the state reached by each step (0 after a simulation failure)
+    head: np.ndarray  # n x T, head height after each step
+    failed: np.ndarray  # n, bool: the simulation became unstable and the episode stopped there
+
+
+class Engine:
+    """Steps batches of environments of one backend with one batched actor call per step."""
+
+    def __init__(self, bfm: model.BFM, env, batch_size: int):
+        self.bfm, self.env, self.batch_size = bfm, env, batch_size
+        self.pool = [env]  # copies made on demand (a copy is far cheaper than building a backend)
+
+    def _envs(self, n: int) -> list:
+        while len(self.pool) < n:
+            self.pool.append(copy.deepcopy(self.env))
+        return self.pool[:n]
+
+    def run(self, groups: list[Group], steps: int, rewards: list[sim.Reward] = ()) -> list[Trace]:
+        rows = [(g, i) for g, group in enumerate(groups) for i in range(len(group.qpos))]
+        parts = [self._run_chunk(groups, rows[s : s + self.batch_size], steps, rewards)
+                 for s in range(0, len(rows), self.batch_size)]
+        flat = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+        bounds = np.cumsum([0] + [len(group.qpos) for group in groups])
+        return [Trace(**{name: v[a:b] for name, v in flat.items()}) for a, b in zip(bounds[:-1], bounds[1:])]
+
+    def _run_chunk(self, groups: list[Group], chunk: list[tuple[int, int]], steps: int, rewards) -> dict:
+        n, env = len(chunk), self.env
+        envs = self._envs(n)
+        # Each row's latent (or action) for every step, gathered once so the loop only slices.
+        policy = np.array([groups[g].z is not None for g, _ in chunk])
+        z = np.zeros((n, steps, self.bfm.z_dim), np.float32)
+        actions = np.zeros((n, steps, env.action_dim), np.float32)
+        for k, (g, i) in enumerate(chunk):
+            if policy[k]:
+                z[k] = groups[g].z[i]
+            elif groups[g].actions is not None:
+                actions[k] = groups[g].actions[i]
+        obs = np.stack([e.reset(init=(groups[g].qpos[i], groups[g].qvel[i])) for e, (g, i) in zip(envs, chunk)])
+        feats = [e.features() for e in envs]
+        alive = np.ones(n, bool)
+        qpos = np.zeros((n, steps + 1, env.nq), np.float32)
+        qvel = np.zeros((n, steps + 1, env.nv), np.float32)
+        reward = np.zeros((n, steps, len(rewards)), np.float32)
+        head = np.zeros((n, steps), np.float32)
+        joined = concatenate_features(feats)
+        qpos[:, 0], qvel[:, 0] = joined.qpos, joined.qvel
+        for t in range(steps):
+            act = actions[:, t]
+            ask = policy & alive
+            if ask.any():
+                act[ask] = self.bfm.act(obs[ask], z[ask, t]).numpy()
+            for k, e in enumerate(envs):
+                if not alive[k]:
+                    continue
+                try:
+                    obs[k] = e.step(act[k])
+                    feats[k] = e.features()
+                except sim.SimulationError:
+                    alive[k] = False  # the episode ends: it keeps its last valid state and earns nothing more
+            joined = concatenate_features(feats)
+            qpos[:, t + 1], qvel[:, t + 1], head[:, t] = joined.qpos, joined.qvel, joined.head_height
+            for j, r in enumerate(rewards):
+                reward[:, t, j] = np.where(alive, r(joined), 0.0)
+        return dict(qpos=qpos, qvel=qvel, reward=reward, head=head, failed=~alive)
+
+
+# ---- statistics -----------------------------------------------------------------------------------------------
+def stats(values: np.ndarray, **extra: Any) -> dict[str, Any]:
+    v = np.asarray(values, np.float64).ravel()
+    return {"mean": float(v.mean()), "std": float(v.std()), "n": int(v.size), "values": [round(float(x), 5) for x in v],
+            **extra}
+
+
+def method_stats(direct: dict[str, np.ndarray], random_z: np.ndarray, higher_is_better: bool) -> dict[str, dict]:
+    """Stats per method from per-episode scores; random_z is seeds x K x episodes.
+
+    `random_z` averages over the latents (per episode; `std_over_z` is the spread over every latent and episode);
+    `random_z_best` is, per seed, the latent with the best mean score over that seed's episodes, picked after
+    the fact, so it is never worse than the mean.
+    """
+    out = {name: stats(v) for name, v in direct.items()}
+    out[RANDOM_Z] = stats(random_z.mean(1), std_over_z=float(random_z.std()))
+    per_z = random_z.mean(2)  # seeds x K
+    best = per_z.argmax(1) if higher_is_better else per_z.argmin(1)
+    out[RANDOM_Z_BEST] = stats(random_z[np.arange(len(best)), best])
+    return out
+
+
+def goal_distances(qpos: np.ndarray, goal: np.ndarray) -> dict[str, np.ndarray]:
+    """Joint-angle RMS (rad, over qpos[7:]) and root-height error (m) to a goal, at the end and best over t."""
+    joint = np.sqrt(np.mean((qpos[:, 1:, 7:] - goal[7:]) ** 2, axis=-1))  # n x T
+    height = np.abs(qpos[:, 1:, 2] - goal[2])
+    return {"joint_end": joint[:, -1], "joint_best": joint.min(1), "height_end": height[:, -1],
+            "height_best": height.min(1)}
+
+
+def tracking_errors(qpos: np.ndarray, ref: np.ndarray) -> dict[str, np.ndarray]:
+    """Mean per-frame joint-angle RMS (rad) and root-height error (m) against reference frames 1..T."""
+    joint = np.sqrt(np.mean((qpos[:, 1:, 7:] - ref[None, 1:, 7:]) ** 2, axis=-1))
+    height = np.abs(qpos[:, 1:, 2] - ref[None, 1:, 2])
+    return {"joint": joint.mean(1), "height": height.mean(1)}
+
+
+# ---- inputs of the protocol -------------------------------------------------------------------------------------
+def reward_library(config: EvalConfig) -> dict[str, sim.Reward]:
+    specs = config.rewards or sim.reward_names()
+    out = {}
+    for spec in specs:
+        spec = {"name": spec} if isinstance(spec, str) else spec
+        label = spec["name"] if set(spec) <= {"name"} else json.dumps(spec, sort_keys=True)
+        out[label] = sim.parse_reward(spec)
+    return out
+
+
+def perturb(env, qpos: np.ndarray, qvel: np.ndarray, rng: np.random.Generator, config: EvalConfig):
+    """A start near (qpos, qvel): joint-angle noise clipped to the joint ranges, velocity noise."""
+    qpos, qvel = np.array(qpos, np.float64), np.array(qvel, np.float64)
+    lo, hi = env.model.jnt_range[1:, 0], env.model.jnt_range[1:, 1]
+    qpos[7:] = np.clip(qpos[7:] + rng.normal(0, config.qpos_noise, qpos.size - 7), lo, hi)
+    qvel += rng.normal(0, config.qvel_noise, qvel.size)
+    return qpos, qvel
+
+
+def standing_state(env) -> tuple[np.ndarray, np.ndarray]:
+    env.reset(init="default")
+    return env.get_state()
+
+
+def start_states(env, start_set: str, config: EvalConfig, around=None) -> tuple[np.ndarray, np.ndarray]:
+    """seeds x episodes start states (seed-major); `around` = (qpos, qvel) perturbs that state instead."""
+    states = []
+    for seed in config.seeds:
+        for episode in range(config.episodes):
+            rng = np.random.default_rng([seed, START_SETS.index(start_set), episode])
+            if start_set == "fallen" and around is None:
+                env.reset(seed=int(rng.integers(2**31)), init="random")
+                states.append(env.get_state())
+            else:
+                states.append(perturb(env, *(around or standing_state(env)), rng, config))
+    return np.stack([s[0] for s in states]), np.stack([s[1] for s in states])
+
+
+def random_latents(bfm: model.BFM, config: EvalConfig, k: int) -> np.ndarray:
+    """seeds x k latents; the first k of a seed are the same whatever k is asked for (shared across sections)."""
+    return np.stack([bfm.sample_z(config.random_z, generator=torch.Generator().manual_seed(seed)).numpy()[:k]
+                     for seed in config.seeds])
+
+
+def per_seed(x: np.ndarray, config: EvalConfig, k: int) -> np.ndarray:
+    """Repeat per-episode rows (seeds*episodes, ...) for k latents per seed: (seeds*k*episodes, ...)."""
+    s, e = len(config.seeds), config.episodes
+    x = x.reshape(s, 1, e, *x.shape[1:])
+    return np.broadcast_to(x, (s, k, e, *x.shape[3:])).reshape(s * k * e, *x.shape[3:])
+
+
+def latents_per_row(z: np.ndarray, config: EvalConfig) -> np.ndarray:
+    """seeds x k x z_dim latents as rows matching `per_seed` (each latent for each of its seed's episodes)."""
+    s, k, e = z.shape[0], z.shape[1], config.episodes
+    return np.broadcast_to(z[:, :, None], (s, k, e, z.shape[-1])).reshape(s * k * e, z.shape[-1])
+
+
+def buffer_inputs(bfm: model.BFM, env, buffer: dict | None, rewards: dict[str, sim.Reward], config: EvalConfig):
+    """Goals held out of the buffer, and the zero-shot latents of every reward (plain and weighted)."""
+    if buffer is None:  # a public checkpoint without our buffer: no reward inference, poses only as goals
+        return {}, {}
+    n = len(buffer["qpos"])
+    held = np.random.default_rng(12345).choice(n, size=min(config.goal_states, n // 2), replace=False)
+    keep = np.setdiff1d(np.arange(n), held)
+    qpos, qvel = buffer["qpos"][keep].astype(np.float64), buffer["qvel"][keep].astype(np.float64)
+    ctrl = buffer["ctrl"][keep].astype(np.float64) if "ctrl" in buffer else None
+    feats = sim.extract_features(env, qpos, qvel, ctrl)  # one physics pass for every reward
+    embeddings = bfm.backward(feats.observation())  # B of the buffer's states, computed once for all rewards
+    latents = {label: {variant: bfm.infer_reward_from_embeddings(embeddings, r(feats), weighted=weighted).numpy()
+                       for variant, weighted in zip(ZERO_SHOT, (False, True))}
+               for label, r in rewards.items()}
+    goals = {f"buffer_{int(i)}": buffer["qpos"][i].astype(np.float64) for i in sorted(held)}
+    return goals, latents
+
+
+def tracking_references(engine: Engine, bfm: model.BFM, config: EvalConfig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """name -> (qpos, qvel) frames at the control rate: the shipped clips and held-out simulator trajectories."""
+    env, frames = engine.env, config.tracking_length + 1
+    refs = {}
+    for name in sim.clip_names() if hasattr(sim, "clip_names") else []:
+        clip = sim.load_clip(name).resample(1.0 / env.control_dt)
+        refs[f"clip/{name}"] = (np.asarray(clip.qpos[:frames], np.float64), np.asarray(clip.qvel[:frames], np.float64))
+    n = config.tracking_trajectories
+    if n:
+        # pi_z with latents no baseline uses (their own generator seed), from standing starts: motions the
+        # simulator can produce, held out of everything else in the protocol.
+        z = bfm.sample_z(2 * n, generator=torch.Generator().manual_seed(10_000)).numpy()
+        rng = np.random.default_rng(10_000)
+        starts = [perturb(env, *standing_state(env), rng, config) for _ in range(2 * n)]
+        group = Group(np.stack([s[0] for s in starts]), np.stack([s[1] for s in starts]), z=z)
+        trace = engine.run([group], frames - 1)[0]
+        ok = np.flatnonzero(~trace.failed)[:n]  # drop any that went unstable; spare latents keep the count
+        refs.update({f"sim/{i}": (trace.qpos[j].astype(np.float64), trace.qvel[j].astype(np.float64))
+                     for i, j in enumerate(ok)})
+    return refs
+
+
+# ---- the three sections ----------------------------------------------------------------------------------------
+def evaluate_start_set(engine: Engine, start_set: str, config: EvalConfig, rewards: dict[str, sim.Reward],
+                       reward_z: dict, goals: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Zero-shot rewards and goal reaching from one start set: one engine run for every method."""
+    bfm, env, steps, k = engine.bfm, engine.env, config.episode_length, config.random_z
+    qpos, qvel = start_states(env, start_set, config)
+    e = len(qpos)
+    noise = np.concatenate([np.random.default_rng([seed, START_SETS.index(start_set), 999]).uniform(
+        -1, 1, (config.episodes, steps, env.action_dim)) for seed in config.seeds]).astype(np.float32)
+    groups = {
+        "random_actions": Group(qpos, qvel, actions=noise),
+        "zero_action": Group(qpos, qvel, actions=np.zeros((e, 1, env.action_dim), np.float32)),
+        RANDOM_Z: Group(per_seed(qpos, config, k), per_seed(qvel, config, k),
+                        z=latents_per_row(random_latents(bfm, config, k), config)),
+    }
+    for label, variants in reward_z.items():
+        for variant, z in variants.items():
+            groups[f"{variant}/{label}"] = Group(qpos, qvel, z=np.broadcast_to(z, (e, len(z))))
+    goal_z = {}
+    for name, goal in goals.items():
+        goal_z[name] = bfm.infer_goal(env.observation_from_state(goal, np.zeros(env.nv))).numpy()[0]
+        groups[f"goal/{name}"] = Group(qpos, qvel, z=np.broadcast_to(goal_z[name], (e, bfm.z_dim)))
+    traces = dict(zip(groups, engine.run(list(groups.values()), steps, list(rewards.values()))))
+
+    s = len(config.seeds)
+    rz = traces[RANDOM_Z]
+    baseline = {name: traces[name] for name in ("random_actions", "zero_action")}
+    out: dict[str, Any] = {"reward": {}, "goal": {}, "failed_episodes": int(sum(t.failed.sum() for t in traces.values()))}
+    rz_returns = rz.reward.sum(1).reshape(s, k, config.episodes, -1)
+    for j, label in enumerate(rewards):
+        direct = {v: traces[f"{v}/{label}"].reward[:, :, j].sum(1) for v in ZERO_SHOT if f"{v}/{label}" in traces}
+        direct.update({name: t.reward[:, :, j].sum(1) for name, t in baseline.items()})
+        out["reward"][label] = method_stats(direct, rz_returns[..., j], higher_is_better=True)
+    if "stand" in rewards:
+        j = list(rewards).index("stand")
+        upright = lambda t: (t.head > UPRIGHT_HEAD_HEIGHT).mean(1)  # noqa: E731
+        direct = {v: upright(traces[f"{v}/stand"]) for v in ZERO_SHOT if f"{v}/stand" in traces}
+        direct.update({name: upright(t) for name, t in baseline.items()})
+        rz_up = upright(rz).reshape(s, k, config.episodes)
+        best = rz_returns[..., j].mean(2).argmax(1)  # the best-of latent is the one best at `stand`
+        out["stand_upright"] = method_stats(direct, rz_up, True) | {RANDOM_Z_BEST: stats(rz_up[np.arange(s), best])}
+    for name, goal in goals.items():
+        per_method = {"zero_shot": goal_distances(traces[f"goal/{name}"].qpos, goal)}
+        per_method.update({m: goal_distances(t.qpos, goal) for m, t in baseline.items()})
+        rz_d = goal_distances(rz.qpos, goal)
+        out["goal"][name] = {
+            metric: method_stats({m: d[metric] for m, d in per_method.items()},
+                                 rz_d[metric].reshape(s, k, config.episodes), higher_is_better=False)
+            for metric in rz_d}
+    return out
+
+
+def evaluate_tracking(engine: Engine, config: EvalConfig) -> dict[str, Any]:
+    """Per reference: zero-shot tracking, holding its first pose (pd target, and kinematically), zero action,
+    random z; from the reference's first state with the standing-start noise. One engine run per length."""
+    bfm, env, k = engine.bfm, engine.env, min(config.tracking_random_z, config.random_z)
+    refs = tracking_references(engine, bfm, config)
+    zs = random_latents(bfm, config, k)
+    by_length = defaultdict(list)
+    for name, ref in refs.items():
+        by_length[len(ref[0]) - 1].append(name)
+    out: dict[str, Any] = {}
+    for steps, names in by_length.items():
+        if steps < 1:
+            continue
+        groups, starts = [], {}
+        for name in names:
+            ref_qpos, ref_qvel = refs[name]
+            qpos, qvel = start_states(env, "standing", config, around=(ref_qpos[0], ref_qvel[0]))
+            starts[name] = qpos
+            e = len(qpos)
+            z_track = bfm.infer_tracking(env.observations_from_states(ref_qpos[1:], ref_qvel[1:])).numpy()
+            hold = hold_action(env, ref_qpos[0])
+            groups += [Group(qpos, qvel, z=np.broadcast_to(z_track, (e, *z_track.shape))),
+                       Group(qpos, qvel, actions=np.broadcast_to(hold, (e, 1, env.action_dim))),
+                       Group(qpos, qvel, actions=np.zeros((e, 1, env.action_dim), np.float32)),
+                       Group(per_seed(qpos, config, k), per_seed(qvel, config, k), z=latents_per_row(zs, config))]
+        traces = engine.run(groups, steps)
+        for n, name in enumerate(names):
+            ref = refs[name][0]
+            zero_shot, hold, zero, rz = traces[4 * n : 4 * n + 4]
+            static = np.broadcast_to(starts[name][:, None], (len(starts[name]), steps + 1, env.nq))
+            per_method = {"zero_shot": tracking_errors(zero_shot.qpos, ref), "hold_first_pose": tracking_errors(hold.qpos, ref),
+                          "first_pose_static": tracking_errors(static, ref), "zero_action": tracking_errors(zero.qpos, ref)}
+            rz_e = tracking_errors(rz.qpos, ref)
+            out[name] = {"frames": steps, **{
+                metric: method_stats({m: d[metric] for m, d in per_method.items()},
+                                     rz_e[metric].reshape(len(config.seeds), k, config.episodes), higher_is_better=False)
+                for metric in rz_e}}
+    return out
+
+
+def hold_action(env, qpos: np.ndarray) -> np.ndarray:
+    """The constant action that holds a pose: its joint angles as pd targets (zero action under torque)."""
+    if getattr(env, "actuation", None) == "pd":
+        return env.targets_to_action(qpos[env.actuator_qpos]).astype(np.float32)
+    return np.zeros(env.action_dim, np.float32)
+
+
+# ---- the entry point -----------------------------------------------------------------------------------------
+def evaluate(checkpoint_path: str | Path, config: EvalConfig | dict | None = None) -> dict[str, Any]:
+    """Run the protocol on a checkpoint folder; writes eval.json and eval.md there unless config.write is off."""
+    config = EvalConfig(**config) if isinstance(config, dict) else (config or EvalConfig())
+    started = time.perf_counter()
+    folder = Path(checkpoint_path)
+    bfm = model.load(folder)
+    env = sim.make_backend(bfm.metadata.get("backend"))
+    if (env.obs_dim, env.action_dim) != (bfm.obs_dim, bfm.action_dim):
+        raise ValueError(f"{folder}: model dims ({bfm.obs_dim}, {bfm.action_dim}) do not match the backend's "
+                         f"({env.obs_dim}, {env.action_dim})")
+    engine = Engine(bfm, env, config.batch_size)
+    rewards = reward_library(config)
+    buffer_goals, reward_z = buffer_inputs(bfm, env, model.load_inference_buffer(folder), rewards, config)
+    goals = {f"pose/{name}": sim.get_pose(name)[0] for name in sim.pose_names()} | buffer_goals
+    results: dict[str, Any] = {
+        "checkpoint": str(folder),
+        "protocol": {**dataclasses.asdict(config), "backend": env.spec(), "control_dt": env.control_dt,
+                     "episodes_per_cell": len(config.seeds) * config.episodes, "has_buffer": bool(reward_z)},
+        "start_sets": {name: evaluate_start_set(engine, name, config, rewards, reward_z, goals)
+                       for name in config.start_sets},
+        "tracking": evaluate_tracking(engine, config),
+    }
+    results["seconds"] = round(time.perf_counter() - started, 1)
+    if config.write:
+        (folder / "eval.json").write_text(json.dumps(results, indent=1))
+        (folder / "eval.md").write_text(markdown(results))
+    return results
+
+
+# ---- the report ------------------------------------------------------------------------------------------------
+def _cell(s: dict, digits: int) -> str:
+    return f"{s['mean']:.{digits}f} ± {s['std']:.{digits}f}"
+
+
+def _table(rows: dict[str, dict[str, dict]], digits: int) -> list[str]:
+    """rows: label -> method -> stats; columns are the union of methods in first-seen order."""
+    methods = list(dict.fromkeys(m for r in rows.values() for m in r))
+    lines = ["| | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    for label, r in rows.items():
+        lines.append(f"| {label} | " + " | ".join(_cell(r[m], digits) if m in r else "" for m in methods) + " |")
+    return lines + [""]
+
+
+def _pooled(cells: list[dict[str, dict]]) -> dict[str, dict]:
+    """Per method, the stats of every episode of several rows together (e.g. all buffer goals)."""
+    return {m: stats(np.concatenate([c[m]["values"] for c in cells])) for m in cells[0]}
+
+
+def _pool_rows(rows: dict[str, dict], prefix: str, label: str) -> dict[str, dict]:
+    """Rows whose name starts with `prefix` replaced by one pooled row: compact tables, json keeps each."""
+    pooled = [r for name, r in rows.items() if name.startswith(prefix)]
+    out = {name: r for name, r in rows.items() if not name.startswith(prefix)}
+    return out | ({label.format(n=len(pooled)): _pooled(pooled)} if pooled else {})
+
+
+def markdown(results: dict[str, Any]) -> str:
+    p = results["protocol"]
+    steps, dt = p["episode_length"], p["control_dt"]
+    lines = [
+        f"# Evaluation of `{results['checkpoint']}`", "",
+        f"Backend `{json.dumps(p['backend'])}`, {1 / dt:.0f} Hz. Every cell: mean ± std over "
+        f"{p['episodes_per_cell']} episodes ({p['episodes']} per seed, seeds {list(p['seeds'])}), the same start "
+        f"states for every method; episodes of {steps} steps ({steps * dt:.1f} s). Start sets: **standing** (default "
+        f"stand, joint noise {p['qpos_noise']} rad, velocity noise {p['qvel_noise']}) and **fallen** (the suite's "
+        f"random reset: joints uniform in range, random orientation, dropped from 1.5 m). Baselines: uniform random "
+        f"actions, zero action, pi_z with {p['random_z']} random z per seed (mean over z; and the best z picked after "
+        f"the fact, an oracle). Evaluation took {results['seconds']:.0f} s.", ""]
+    if not p["has_buffer"]:
+        lines += ["No inference buffer in this checkpoint: no zero-shot reward inference, poses only as goals.", ""]
+    for name, section in results["start_sets"].items():
+        lines += [f"## Zero-shot rewards, {name} starts (return over {steps} steps, max {steps})", ""]
+        lines += _table(section["reward"], 1)
+        if "stand_upright" in section:
+            lines += [f"Fraction of steps with the head above {UPRIGHT_HEAD_HEIGHT} m, `stand`:", ""]
+            lines += _table({"stand": section["stand_upright"]}, 2)
+        for metric, title in (("joint_end", "final joint-angle RMS (rad)"), ("joint_best", "best joint-angle RMS over the "
+                              "episode (rad)"), ("height_end", "final root-height error (m)")):
+            rows = {goal: cells[metric] for goal, cells in section["goal"].items()}
+            lines += [f"## Goal reaching, {name} starts: {title}", ""]
+            lines += _table(_pool_rows(rows, "buffer_", "buffer states ({n}, pooled)"), 3)
+        lines += [f"Simulation failures (episodes stopped early): {section['failed_episodes']}", ""]
+    for metric, title in (("joint", "mean per-frame joint-angle RMS (rad)"), ("height", "mean per-frame root-height error (m)")):
+        rows = {name: cells[metric] for name, cells in results["tracking"].items()}
+        lines += [f"## Tracking from the reference's first state: {title}", ""]
+        lines += _table(_pool_rows(rows, "sim/", "simulator trajectories ({n}, pooled)"), 3)
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m training.evaluate", description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoint", help="checkpoint folder (config.json, model.safetensors, our metadata)")
+    parser.add_argument("--quick", action="store_true", help="the cut-down protocol used during training")
+    parser.add_argument("--episodes", type=int, help="episodes per seed and start set")
+    parser.add_argument("--episode-length", type=int, help="control steps per episode")
+    parser.add_argument("--seeds", type=int, nargs="+")
+    parser.add_argument("--random-z", type=int, help="random latents per seed for the baselines")
+    parser.add_argument("--rewards", nargs="+", help="library reward names (default: all)")
+    parser.add_argument("--batch-size", type=int, help="environments stepped together")
+    parser.add_argument("--no-write", action="store_true", help="print the tables, write nothing")
+    args = parser.parse_args(argv)
+    overrides = {k: v for k, v in dict(episodes=args.episodes, episode_length=args.episode_length, random_z=args.random_z,
+                                      seeds=tuple(args.seeds) if args.seeds else None, batch_size=args.batch_size,
+                                      rewards=tuple(args.rewards) if args.rewards else None).items() if v is not None}
+    overrides["write"] = not args.no_write
+    config = EvalConfig.quick(**overrides) if args.quick else EvalConfig(**overrides)
+    results = evaluate(args.checkpoint, config)
+    print(markdown(results))
+    if config.write:
+        print(f"\nwrote {Path(args.checkpoint) / 'eval.json'} and eval.md ({results['seconds']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,322 @@
+"""Request and response bodies of the HTTP and WebSocket API.
+
+Arrays arrive as nested JSON lists or, in msgpack bodies, as raw typed buffers (see `bfm_client.codec`); both
+validate into C-contiguous float32 numpy arrays with every value finite. Structural bounds (rank, hard size
+caps, finite numbers, which fields go together) live here; the model's dimensions and the operator's limits
+(`Settings`) are checked by the routers through `deps.check_*`, because they are only known at run time.
+
+Rank convention: a 1-D array is one row and is answered 1-D; a 2-D array is a batch and is answered 2-D.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, PlainSerializer, PlainValidator, WithJsonSchema, model_validator
+
+# Hard caps that hold whatever the settings say: they bound the work of parsing a single body.
+HARD_MAX_ROWS = 1_000_000
+HARD_MAX_WIDTH = 1024
+HARD_MAX_STEPS = 100_000
+MAX_SPEC_DEPTH = 8  # nesting of reward compositions
+MAX_SPEC_TERMS = 64  # reward terms in one spec, all levels together
+MAX_NAME_LENGTH = 200
+
+
+def _to_array(value: Any, ranks: tuple[int, ...]) -> np.ndarray:
+    if isinstance(value, np.ndarray):
+        array = value
+    elif isinstance(value, (list, tuple)):
+        try:
+            array = np.asarray(value)
+        except (ValueError, TypeError):
+            raise ValueError("expected a rectangular array of numbers (rows of equal length)") from None
+    else:
+        raise ValueError(f"expected an array of numbers, got {type(value).__name__}")
+    if array.dtype.kind not in "iuf":
+        raise ValueError(f"expected numbers, got {'booleans' if array.dtype.kind == 'b' else 'non-numeric values'}")
+    if array.ndim not in ranks:
+        wanted = " or ".join(f"{r}-D" for r in ranks)
+        raise ValueError(f"expected a {wanted} array, got {array.ndim}-D with shape {list(array.shape)}")
+    if array.shape[0] == 0 or array.size == 0:
+        raise ValueError(f"expected at least one value per row and one row, got shape {list(array.shape)}")
+    if array.shape[0] > HARD_MAX_ROWS or (array.ndim == 2 and array.shape[1] > HARD_MAX_WIDTH):
+        raise ValueError(f"array of shape {list(array.shape)} is beyond the hard caps ({HARD_MAX_ROWS} x {HARD_MAX_WIDTH})")
+    array = np.ascontiguousarray(array, dtype=np.float32)
+    if not np.isfinite(array).all():
+        raise ValueError("contains NaN or infinite values (or numbers beyond float32 range)")
+    return array
+
+
+_NUMBER = {"type": "number"}
+_VECTOR_SCHEMA = {"type": "array", "items": _NUMBER, "minItems": 1, "maxItems": HARD_MAX_WIDTH}
+_MATRIX_SCHEMA = {"type": "array", "items": _VECTOR_SCHEMA, "minItems": 1, "maxItems": HARD_MAX_ROWS}
+
+
+def _array_type(ranks: tuple[int, ...], schema: dict) -> Any:
+    return Annotated[
+        np.ndarray,
+        PlainValidator(lambda value: _to_array(value, ranks)),
+        PlainSerializer(lambda array: array.tolist(), return_type=list),
+        WithJsonSchema(schema),
+    ]
+
+
+Vector = _array_type((1,), {**_VECTOR_SCHEMA, "maxItems": HARD_MAX_ROWS})  # one value per row (rewards)
+Row = _array_type((1,), _VECTOR_SCHEMA)  # one observation, z, qpos, ...
+Matrix = _array_type((2,), _MATRIX_SCHEMA)  # a batch of rows
+RowOrMatrix = _array_type((1, 2), {"anyOf": [_VECTOR_SCHEMA, _MATRIX_SCHEMA]})
+Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME_LENGTH)]
+
+
+def _check_spec_size(spec: Any) -> Any:
+    # sim.parse_reward recurses over compositions; bounding depth and size here keeps a hostile body from
+    # turning into a RecursionError or a long parse.
+    terms = 0
+
+    def walk(node: Any, depth: int) -> None:
+        nonlocal terms
+        if depth > MAX_SPEC_DEPTH:
+            raise ValueError(f"reward compositions nest at most {MAX_SPEC_DEPTH} levels")
+        if isinstance(node, dict) and isinstance(node.get("terms"), list):
+            for term in node["terms"]:
+                terms += 1
+                if terms > MAX_SPEC_TERMS:
+                    raise ValueError(f"a reward spec has at most {MAX_SPEC_TERMS} terms")
+                walk(term, depth + 1)
+
+    walk(spec, 0)
+    return {"name": spec} if isinstance(spec, str) else spec
+
+
+RewardSpec = Annotated[
+    str | dict[str, Any],
+    PlainValidator(lambda v: _check_spec_size(v) if isinstance(v, (str, dict)) else _bad_spec(v)),
+    WithJsonSchema(
+        {
+            "description": "a library reward name, {'name': ..., 'params': {...}}, or a composition "
+            "{'combine': 'sum'|'product'|'min'|'max'|'geometric', 'terms': [{'weight': w, ...spec}, ...]}",
+            "anyOf": [{"type": "string", "minLength": 1, "maxLength": MAX_NAME_LENGTH}, {"type": "object"}],
+        }
+    ),
+]
+
+
+def _bad_spec(value: Any) -> Any:
+    raise ValueError(f"a reward spec is a name or an object, got {type(value).__name__}")
+
+
+Method = Literal["plain", "weighted", "lstsq"]
+
+
+class Request(BaseModel):
+    """Base of every request body: unknown fields are an error (a typo must not be silently ignored)."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+
+def _exactly_one(model: BaseModel, fields: tuple[str, ...]) -> None:
+    given = [f for f in fields if getattr(model, f) is not None]
+    if len(given) != 1:
+        raise ValueError(f"give exactly one of {list(fields)}, got {given or 'none'}")
+
+
+# ---- task inference ------------------------------------------------------------------------------------------
+
+
+class RewardSamples(Request):
+    next_obs: Matrix = Field(description="(N, obs_dim) observations reached")
+    reward: Vector = Field(description="(N,) reward of each")
+
+
+class RewardInference(Request):
+    """How a reward becomes z: the user's samples, or a library/composed reward relabelling the buffer."""
+
+    weighted: bool = Field(False, description="softmax(10 r)-weighted sum (same as method='weighted')")
+    method: Method | None = Field(None, description="plain sum, weighted sum, or ridge least squares")
+    ridge: float = Field(1e-3, ge=0.0, le=1e6, description="ridge of method='lstsq'")
+    num_samples: int | None = Field(None, ge=1, le=HARD_MAX_ROWS, description="random buffer subset size")
+    seed: int | None = Field(None, ge=0, le=2**63 - 1, description="seed of the subset")
+
+    @model_validator(mode="after")
+    def _method_agrees(self) -> RewardInference:
+        if self.weighted and self.method not in (None, "weighted"):
+            raise ValueError(f"weighted=true contradicts method={self.method!r}")
+        return self
+
+    @property
+    def resolved_method(self) -> Method:
+        return self.method or ("weighted" if self.weighted else "plain")
+
+
+class InferRewardRequest(RewardInference):
+    samples: RewardSamples | None = None
+    reward: RewardSpec | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> InferRewardRequest:
+        _exactly_one(self, ("samples", "reward"))
+        if self.samples is not None and (self.num_samples is not None or self.seed is not None):
+            raise ValueError("num_samples and seed select buffer states: use them with 'reward', not 'samples'")
+        return self
+
+
+class GoalRequest(Request):
+    pose: Name | None = Field(None, description="a library pose name (GET /model lists them)")
+    qpos: RowOrMatrix | None = Field(None, description="(nq,) or (N, nq) joint positions")
+    qvel: RowOrMatrix | None = Field(None, description="velocities for qpos; zeros if absent")
+    obs: RowOrMatrix | None = Field(None, description="(obs_dim,) or (N, obs_dim) observations")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> GoalRequest:
+        _exactly_one(self, ("pose", "qpos", "obs"))
+        if self.qvel is not None and self.qpos is None:
+            raise ValueError("qvel goes with qpos")
+        return self
+
+
+class TrackingRequest(Request):
+    clip: Name | None = Field(None, description="a library clip name (GET /model lists them)")
+    qpos: Matrix | None = Field(None, description="(T, nq) joint positions of a motion, with fps")
+    fps: float | None = Field(None, gt=0.0, le=1000.0, description="frame rate of qpos")
+    obs: Matrix | None = Field(None, description="(T, obs_dim) target observations, one per control step")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> TrackingRequest:
+        _exactly_one(self, ("clip", "qpos", "obs"))
+        if (self.fps is None) != (self.qpos is None):
+            raise ValueError("fps goes with qpos, and qpos needs fps")
+        return self
+
+
+class ZResponse(BaseModel):
+    z: list[float] | list[list[float]] = Field(description="(z_dim,) or (N, z_dim)")
+    method: str | None = Field(None, description="how z was computed")
+    num_samples: int | None = Field(None, description="reward samples used")
+    source: str | None = Field(None, description="what the samples were: 'buffer' or 'samples'")
+    steps: int | None = Field(None, description="tracking: one z per control step")
+    control_dt: float | None = None
+
+
+# ---- acting ---------------------------------------------------------------------------------------------------
+
+
+class ActRequest(Request):
+    obs: RowOrMatrix = Field(description="(obs_dim,) or (N, obs_dim)")
+    z: RowOrMatrix = Field(description="(z_dim,) for every row, or (N, z_dim)")
+    mean: bool = Field(True, description="the policy's mean action; false adds its exploration noise")
+
+
+class ActResponse(BaseModel):
+    action: list[float] | list[list[float]] = Field(description="(action_dim,) or (N, action_dim), in [-1, 1]")
+
+
+class ValueRequest(Request):
+    obs: RowOrMatrix
+    action: RowOrMatrix
+    z_policy: RowOrMatrix = Field(description="the behaviour: one row or one per obs")
+    z_reward: RowOrMatrix = Field(description="the task: one row or one per obs")
+
+
+class ValueResponse(BaseModel):
+    q: list[float] | float = Field(description="Q per row (a number for 1-D obs)")
+
+
+class StreamFrame(BaseModel):
+    """One WS /act/stream message from the client; z is remembered between frames."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+    obs: RowOrMatrix
+    z: RowOrMatrix | None = None
+    mean: bool | None = None
+
+
+# ---- rollouts -------------------------------------------------------------------------------------------------
+
+
+class InitState(Request):
+    pose: Name | None = None
+    qpos: Row | None = None
+    qvel: Row | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> InitState:
+        _exactly_one(self, ("pose", "qpos"))
+        if self.qvel is not None and self.qpos is None:
+            raise ValueError("qvel goes with qpos")
+        return self
+
+
+class RolloutRequest(Request):
+    z: RowOrMatrix | None = Field(None, description="(z_dim,) for every step, or (steps, z_dim) one per step")
+    reward: RewardSpec | None = Field(None, description="infer z from this reward on the buffer; frames report it")
+    goal: GoalRequest | None = None
+    tracking: TrackingRequest | None = None
+    method: Method | None = Field(None, description="reward inference method (with 'reward')")
+    weighted: bool = False
+    score: RewardSpec | None = Field(None, description="a reward to report per frame (default: the task's)")
+    steps: int | None = Field(None, ge=1, le=HARD_MAX_STEPS, description="default: the clip's length or 200")
+    seed: int | None = Field(None, ge=0, le=2**63 - 1)
+    init: Literal["default", "random", "fall"] | InitState = "default"
+    mean: bool = True
+    format: Literal["jsonl", "rrd"] = "jsonl"
+
+    @model_validator(mode="after")
+    def _one_task(self) -> RolloutRequest:
+        _exactly_one(self, ("z", "reward", "goal", "tracking"))
+        if self.goal is not None and self.goal.obs is not None and self.goal.obs.ndim == 2 and len(self.goal.obs) > 1:
+            raise ValueError("goal: a rollout takes one goal")
+        if self.weighted and self.method not in (None, "weighted"):
+            raise ValueError(f"weighted=true contradicts method={self.method!r}")
+        return self
+
+
+class RolloutFrame(BaseModel):
+    type: Literal["frame"] = "frame"
+    step: int
+    time: float = Field(description="seconds since the start")
+    qpos: list[float]
+    action: list[float]
+    reward: float | None = None
+
+
+class RolloutSummary(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+    type: Literal["summary"] = "summary"
+    steps: int
+    total_reward: float | None = Field(None, alias="return", description="sum of the frames' rewards")
+    wall_time_s: float
+    steps_per_s: float
+    status: Literal["done", "unstable", "cancelled", "error"]
+    detail: str | None = None
+
+
+# ---- model and errors -----------------------------------------------------------------------------------------
+
+
+class CheckpointInfo(BaseModel):
+    name: str
+    path: str
+    sha256: str
+
+
+class ModelInfo(BaseModel):
+    obs_dim: int
+    action_dim: int
+    z_dim: int
+    seq_length: int
+    backend: dict[str, Any]
+    control_dt: float
+    checkpoint: CheckpointInfo
+    inference_buffer_size: int = Field(description="buffer states for reward relabelling (0: none)")
+    rewards: list[str]
+    reward_details: dict[str, Any] = Field(description="parameters, defaults, range and formula of each reward")
+    poses: list[str]
+    clips: list[str]
+    limits: dict[str, int | float]
+
+
+class ErrorResponse(BaseModel):
+    detail: str = Field(description="what went wrong and what was expected")
+    errors: list[dict[str, Any]] | None = Field(None, description="validation errors field by field")

@@ -1,0 +1,37 @@
+"""Server configuration: one pydantic-settings class, read from `BFM_*` environment variables and CLI flags."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Everything an operator may tune; every limit here is enforced per request (4xx beyond it)."""
+
+    model_config = SettingsConfigDict(env_prefix="BFM_", extra="ignore")
+
+    checkpoint: Path = Field(Path("checkpoints/default"), description="checkpoint folder to serve")
+    device: str = Field("cpu", description="torch device for the model")
+    host: str = Field("127.0.0.1", description="bind address; loopback unless you mean to expose the server")
+    port: int = Field(8000, ge=0, le=65535)
+    workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes (each loads its own model)")
+    rollout_workers: int = Field(2, ge=1, le=64, description="rollouts simulated at once; more get 503")
+    max_steps: int = Field(2000, ge=1, le=100_000, description="most control steps of one rollout")
+    max_batch: int = Field(1024, ge=1, le=65_536, description="most rows of one /act or /value request")
+    max_samples: int = Field(100_000, ge=1, le=1_000_000, description="most reward samples of one request")
+    max_clip_frames: int = Field(10_000, ge=1, le=100_000, description="most frames of a tracking clip")
+    act_batch_window_ms: float = Field(1.0, ge=0.0, le=100.0, description="how long /act waits to batch others")
+    act_max_batch_rows: int = Field(4096, ge=1, le=65_536, description="rows that end a batching window early")
+    api_key: SecretStr | None = Field(None, description="if set, every route but health needs X-API-Key")
+    max_body_bytes: int = Field(64 * 2**20, ge=1024, description="request bodies (and WS messages) above are 413")
+    retry_after_s: int = Field(1, ge=1, le=3600, description="Retry-After of a 503 when the rollout pool is full")
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """Settings from the environment, read once (FastAPI's "Settings" pattern; overridable in tests)."""
+    return Settings()

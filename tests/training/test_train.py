@@ -1,0 +1,67 @@
+"""The trainer on tiny configs: the FB loss goes down, runs resume, and exports load as frozen models."""
+
+import numpy as np
+import pytest
+import torch
+
+import model
+from training.config import TrainConfig
+from training.fb import FBAgent
+from training.train import Run
+
+
+def tiny(tmp_path, **overrides) -> TrainConfig:
+    options = dict(run_dir=str(tmp_path / "run"), num_envs=2, z_dim=8, hidden_dim=32, b_hidden_dim=32,
+                   batch_size=32, bc_batch_size=16, warmup_steps=0, buffer_capacity=5_000,
+                   motion_episodes_per_script=1, buffer_export_size=200, eval_every=0, log_every=5,
+                   snapshot_minutes=1e9, total_updates=20)
+    return TrainConfig(**(options | overrides))
+
+
+def test_one_update_reduces_fb_loss_on_a_fixed_batch(tmp_path):
+    torch.manual_seed(0)
+    agent = FBAgent(tiny(tmp_path, lr_f=1e-3, lr_b=1e-3, q_loss_coef=0.0), obs_dim=10, action_dim=4)
+    obs, next_obs = torch.randn(64, 10), torch.randn(64, 10)
+    action, z = torch.rand(64, 4) * 2 - 1, torch.nn.functional.normalize(torch.randn(64, 8), dim=1) * 8**0.5
+    obs_n, next_n = agent.normalize(obs, update_stats=True), agent.normalize(next_obs)
+    torch.manual_seed(1)  # the same policy noise in the target both times
+    before, _ = agent.fb_loss(obs_n, action, next_n, z)
+    torch.manual_seed(1)
+    agent._update_fb(obs_n, action, next_n, z)
+    torch.manual_seed(1)
+    after, _ = agent.fb_loss(obs_n, action, next_n, z)
+    assert after.item() < before.item()
+
+
+def test_run_exports_a_checkpoint_the_model_loads(tmp_path):
+    run = Run(tiny(tmp_path))
+    folder = run.train()
+    bfm = model.load(folder)
+    assert (bfm.obs_dim, bfm.action_dim, bfm.z_dim) == (67, 21, 8)
+    assert bfm.metadata["backend"]["id"] == "dmc_humanoid"
+    assert bfm.metadata["training"]["updates"] == 20
+    buffer = model.load_inference_buffer(folder)
+    assert buffer["qpos"].shape == (200, 28) and buffer["ctrl"].dtype == np.float16
+    action = bfm.act(np.zeros(67, np.float32), bfm.sample_z(1))
+    assert action.shape == (1, 21)
+    assert (tmp_path / "run" / "training.png").is_file()
+    assert any('"fb_loss"' in line for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines())
+
+
+def test_resume_continues_from_the_snapshot(tmp_path):
+    first = Run(tiny(tmp_path, total_updates=10))
+    first.train()
+    weights = {k: v.clone() for k, v in first.agent.networks.state_dict().items()}
+    buffer_size, env_steps = first.buffer.size, first.env_steps
+    resumed = Run(tiny(tmp_path, total_updates=25))
+    assert resumed.agent.updates == 10 and resumed.env_steps == env_steps and resumed.buffer.size == buffer_size
+    state = resumed.agent.networks.state_dict()
+    assert all(torch.equal(state[k], weights[k]) for k in weights)
+    np.testing.assert_array_equal(resumed.buffer.arrays["obs"][:buffer_size], first.buffer.arrays["obs"][:buffer_size])
+    resumed.train()
+    assert resumed.agent.updates == 25 and model.load(tmp_path / "run" / "checkpoint").metadata["training"]["updates"] == 25
+
+
+def test_unknown_option_is_rejected():
+    with pytest.raises(ValueError, match="unknown training options"):
+        TrainConfig.from_dict({"batch": 3})

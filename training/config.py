@@ -1,0 +1,86 @@
+"""Every knob of a training run, in one dataclass whose fields double as the command line (CleanRL style)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass
+class TrainConfig:
+    # run
+    run_dir: str = "runs/default"  # snapshots, logs and checkpoints go here
+    seed: int = 0
+    total_updates: int = 200_000
+    minutes: float = 0.0  # stop after this wall time (0: no limit); the run can be resumed
+    torch_threads: int = 1  # one thread per run is the most updates per core on a small CPU
+    # simulator
+    actuation: str = "pd"
+    pd_scale: float = 0.3  # fraction of each joint's half range an action of 1 moves the target
+    num_envs: int = 16
+    episode_length: int = 300  # steps (40 Hz): 7.5 s
+    init_mix: dict[str, float] = field(default_factory=lambda: {"default": 0.6, "random": 0.2, "fall": 0.2})
+    fall_head_height: float = 0.8  # an episode started upright ends when the head drops below this (m)
+    # networks
+    z_dim: int = 64
+    hidden_dim: int = 256
+    hidden_layers: int = 1
+    b_hidden_dim: int = 256
+    b_hidden_layers: int = 2
+    num_parallel: int = 2
+    seq_length: int = 8
+    # FB updates
+    batch_size: int = 256
+    updates_per_env_step: int = 1  # updates after each batched step of all envs
+    warmup_steps: int = 5_000  # transitions collected before the first update
+    buffer_capacity: int = 500_000
+    lr_f: float = 1e-4
+    lr_b: float = 1e-4
+    lr_actor: float = 1e-4
+    discount: float = 0.98
+    ortho_coef: float = 100.0
+    q_loss_coef: float = 0.1
+    target_tau: float = 0.01
+    actor_pessimism: float = 0.5
+    actor_std: float = 0.2  # policy smoothing noise in the FB target and actor losses
+    noise_clip: float = 0.3
+    # exploration and z sampling
+    explore_std: float = 0.05
+    explore_smoothing: float = 0.8  # AR(1) coefficient of the exploration noise: smooth, not jittery
+    z_resample_steps: int = 100
+    goal_z_ratio: float = 0.2  # z = B(s) of buffer states
+    motion_z_ratio: float = 0.3  # z = mean B over a window of a scripted motion
+    # behaviour prior from scripted motions
+    motion_episodes_per_script: int = 10
+    motion_noise: float = 0.02
+    bc_coef: float = 1.0  # actor regression onto the motion actions for the motion's own z
+    bc_batch_size: int = 128
+    anchor_coef: float = 0.05  # pull on |a|^2: keeps the actor near the standing anchor, away from saturation
+    # bookkeeping
+    log_every: int = 200
+    snapshot_minutes: float = 5.0
+    eval_every: int = 0  # updates between quick evaluations (0: never)
+    buffer_export_size: int = 50_000  # states shipped with the checkpoint for reward relabelling
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any]) -> "TrainConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(raw) - names)
+        if unknown:
+            raise ValueError(f"unknown training options {unknown}; known: {sorted(names)}")
+        return cls(**raw)
+
+    @classmethod
+    def from_args(cls, argv: list[str] | None = None) -> "TrainConfig":
+        parser = argparse.ArgumentParser(prog="python -m training.train", description="Pre-train the humanoid BFM.")
+        for f in dataclasses.fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            kind = json.loads if isinstance(default, dict) else type(default)
+            parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=default, help=f"default: {default}")
+        return cls(**vars(parser.parse_args(argv)))

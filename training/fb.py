@@ -1,0 +1,233 @@
+"""Forward-backward updates: the FB Bellman loss, B's orthonormality, the actor, and the motion prior.
+
+Shapes: N batch, P ensemble members, d z_dim. Targets are Polyak copies of F and B; they live here only
+(the frozen inference model in `model` has none). Rewards are never used.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from model import BFM, FBNetworks, ModelConfig
+from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig
+from training.config import TrainConfig
+
+
+def model_config(cfg: TrainConfig, obs_dim: int, action_dim: int) -> ModelConfig:
+    return ModelConfig(
+        obs_dim=obs_dim,
+        action_dim=action_dim,
+        seq_length=cfg.seq_length,
+        actor_std=cfg.actor_std,
+        archi=ArchiConfig(
+            z_dim=cfg.z_dim,
+            f=ForwardConfig(hidden_dim=cfg.hidden_dim, hidden_layers=cfg.hidden_layers, num_parallel=cfg.num_parallel),
+            b=BackwardConfig(hidden_dim=cfg.b_hidden_dim, hidden_layers=cfg.b_hidden_layers),
+            actor=ActorConfig(hidden_dim=cfg.hidden_dim, hidden_layers=cfg.hidden_layers),
+        ),
+    )
+
+
+@dataclass
+class MotionSet:
+    """Transitions of scripted motions, with each one's window of next observations for its z."""
+
+    obs: torch.Tensor  # M x obs_dim
+    action: torch.Tensor  # M x action_dim
+    next_obs: torch.Tensor  # M x obs_dim
+    window: torch.Tensor  # M x seq_length: indices into next_obs, within the same motion
+    window_mask: torch.Tensor  # M x seq_length: 1 where the window has not run past the motion's end
+
+    @classmethod
+    def from_episodes(cls, episodes: list[dict[str, np.ndarray]], seq_length: int) -> "MotionSet":
+        obs, action, next_obs, window, mask = [], [], [], [], []
+        offset = 0
+        for episode in episodes:
+            t = len(episode["action"])
+            obs.append(episode["obs"][:-1])
+            next_obs.append(episode["obs"][1:])
+            action.append(episode["action"])
+            ends = np.arange(t)[:, None] + np.arange(seq_length)[None, :]  # t x seq
+            mask.append(ends < t)
+            window.append(offset + np.minimum(ends, t - 1))
+            offset += t
+        cat = lambda parts, dtype=torch.float32: torch.as_tensor(np.concatenate(parts), dtype=dtype)  # noqa: E731
+        return cls(cat(obs), cat(action), cat(next_obs), cat(window, torch.long), cat(mask))
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+
+def project(z: torch.Tensor) -> torch.Tensor:
+    return math.sqrt(z.shape[-1]) * F.normalize(z, dim=-1)
+
+
+class FBAgent:
+    """The networks being trained, their targets and optimisers, and one `update` per batch."""
+
+    def __init__(self, cfg: TrainConfig, obs_dim: int, action_dim: int) -> None:
+        self.cfg = cfg
+        self.model_config = model_config(cfg, obs_dim, action_dim)
+        self.networks = FBNetworks(self.model_config)
+        self.target_backward = copy.deepcopy(self.networks._backward_map).requires_grad_(False)
+        self.target_forward = copy.deepcopy(self.networks._forward_map).requires_grad_(False)
+        self.fb_optimizer = torch.optim.Adam(
+            [
+                {"params": self.networks._forward_map.parameters(), "lr": cfg.lr_f},
+                {"params": self.networks._backward_map.parameters(), "lr": cfg.lr_b},
+            ]
+        )
+        self.actor_optimizer = torch.optim.Adam(self.networks._actor.parameters(), lr=cfg.lr_actor)
+        self.updates = 0
+
+    # -- pieces -----------------------------------------------------------------------------------------------
+
+    def normalize(self, obs: torch.Tensor, update_stats: bool = False) -> torch.Tensor:
+        norm = self.networks._obs_normalizer
+        with torch.no_grad():
+            if update_stats:
+                norm.train()(obs)
+            return norm.eval()(obs)
+
+    def noisy_action(self, obs_n: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        action = self.networks._actor(obs_n, z)
+        noise = (self.cfg.actor_std * torch.randn_like(action)).clamp(-self.cfg.noise_clip, self.cfg.noise_clip)
+        return (action + noise).clamp(-1.0, 1.0)
+
+    def motion_z(self, motions: MotionSet, index: torch.Tensor) -> torch.Tensor:
+        """z of motion transitions: project(mean of B over the window of next observations ahead)."""
+        window, mask = motions.window[index], motions.window_mask[index]  # n x seq
+        b = self.networks._backward_map(self.normalize(motions.next_obs[window.flatten()])).view(*window.shape, -1)  # n x seq x d
+        return project((b * mask[..., None]).sum(1) / mask.sum(1, keepdim=True))  # n x d
+
+    @torch.no_grad()
+    def sample_z(self, n: int, goal_obs: torch.Tensor, motions: MotionSet | None, rng: np.random.Generator) -> torch.Tensor:
+        """The training mix: B of buffer states, motion-window z, and uniform directions on the sphere."""
+        cfg = self.cfg
+        z = project(torch.randn(n, cfg.z_dim))  # n x d
+        kind = rng.random(n)
+        goal = torch.from_numpy(kind < cfg.goal_z_ratio)
+        if goal.any():
+            z[goal] = project(self.networks._backward_map(self.normalize(goal_obs[goal])))
+        motion = torch.from_numpy((kind >= cfg.goal_z_ratio) & (kind < cfg.goal_z_ratio + cfg.motion_z_ratio))
+        if motions is not None and motion.any():
+            index = torch.from_numpy(rng.integers(0, len(motions), size=int(motion.sum())))
+            z[motion] = self.motion_z(motions, index)
+        return z
+
+    # -- the update ---------------------------------------------------------------------------------------------
+
+    def update(self, batch: dict[str, torch.Tensor], motions: MotionSet | None, rng: np.random.Generator) -> dict[str, float]:
+        obs_n = self.normalize(batch["obs"], update_stats=True)  # N x obs
+        next_obs_n = self.normalize(batch["next_obs"])  # N x obs
+        action = batch["action"]  # N x a
+        z = self.sample_z(len(obs_n), batch["next_obs"].roll(1, 0), motions, rng)  # N x d
+        metrics = self._update_fb(obs_n, action, next_obs_n, z)
+        metrics |= self._update_actor(obs_n, z, motions, rng)
+        self._update_targets()
+        self.updates += 1
+        return metrics
+
+    def fb_loss(self, obs_n, action, next_obs_n, z) -> tuple[torch.Tensor, dict[str, float]]:
+        """The FB Bellman residual on M = F B^T, B's orthonormality, and the auxiliary Q loss."""
+        cfg = self.cfg
+        with torch.no_grad():
+            next_action = self.noisy_action(next_obs_n, z)  # N x a
+            target_f = self.target_forward(next_obs_n, z, next_action)  # P x N x d
+            target_b = self.target_backward(next_obs_n)  # N x d
+            target_m = (target_f @ target_b.T).mean(0)  # N x N
+        f = self.networks._forward_map(obs_n, z, action)  # P x N x d
+        b = self.networks._backward_map(next_obs_n)  # N x d
+        m = f @ b.T  # P x N x N
+        n = len(obs_n)
+        off_diagonal = 1.0 - torch.eye(n)  # N x N
+        diff = m - cfg.discount * target_m  # P x N x N
+        fb_offdiag = 0.5 * (diff * off_diagonal).pow(2).sum() / off_diagonal.sum()
+        fb_diag = -diff.diagonal(dim1=1, dim2=2).mean() * f.shape[0]
+        cov = b @ b.T  # N x N
+        ortho = 0.5 * (cov * off_diagonal).pow(2).sum() / off_diagonal.sum() - cov.diagonal().mean()
+        loss = fb_offdiag + fb_diag + cfg.ortho_coef * ortho
+        q_loss = torch.zeros(())
+        if cfg.q_loss_coef > 0:
+            # Auxiliary TD on Q = F.z with the implicit reward B(s') Cov(B)^-1 z (as in the reference FB-CPR).
+            with torch.no_grad():
+                cov_b = b.T @ b / n  # d x d
+                implicit_reward = (b @ torch.linalg.inv(cov_b + 1e-6 * torch.eye(cfg.z_dim)) * z).sum(-1)  # N
+                target_q = implicit_reward + cfg.discount * (target_f * z).sum(-1).mean(0)  # N
+            q = (f * z).sum(-1)  # P x N
+            q_loss = 0.5 * f.shape[0] * F.mse_loss(q, target_q.expand_as(q))
+            loss = loss + cfg.q_loss_coef * q_loss
+        metrics = {"fb_loss": fb_offdiag + fb_diag, "fb_offdiag": fb_offdiag, "fb_diag": fb_diag,
+                   "ortho_loss": ortho, "q_loss": q_loss}
+        return loss, {k: v.item() for k, v in metrics.items()}
+
+    def _update_fb(self, obs_n, action, next_obs_n, z) -> dict[str, float]:
+        loss, metrics = self.fb_loss(obs_n, action, next_obs_n, z)
+        self.fb_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.fb_optimizer.step()
+        return metrics
+
+    def _update_actor(self, obs_n, z, motions: MotionSet | None, rng) -> dict[str, float]:
+        cfg = self.cfg
+        action = self.noisy_action(obs_n, z)  # N x a
+        q = (self.networks._forward_map(obs_n, z, action) * z).sum(-1)  # P x N
+        q_pessimistic = q.mean(0) - cfg.actor_pessimism * q.std(0)  # N
+        # Scale-free: dividing by |Q| keeps bc_coef and anchor_coef meaningful as Q grows (as TD3+BC does).
+        q_term = -q_pessimistic.mean() / q_pessimistic.abs().mean().detach().clamp(min=1e-6)
+        anchor = self.networks._actor(obs_n, z).pow(2).mean()
+        loss = q_term + cfg.anchor_coef * anchor
+        bc = torch.zeros(())
+        if motions is not None and cfg.bc_coef > 0:
+            index = torch.from_numpy(rng.integers(0, len(motions), size=cfg.bc_batch_size))
+            with torch.no_grad():
+                z_motion = self.motion_z(motions, index)  # n x d
+            predicted = self.networks._actor(self.normalize(motions.obs[index]), z_motion)  # n x a
+            bc = F.mse_loss(predicted, motions.action[index])
+            loss = loss + cfg.bc_coef * bc
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_optimizer.step()
+        return {"actor_q": q_pessimistic.mean().item(), "actor_anchor": anchor.item(), "actor_bc": bc.item()}
+
+    @torch.no_grad()
+    def _update_targets(self) -> None:
+        tau = self.cfg.target_tau
+        for net, target in ((self.networks._forward_map, self.target_forward),
+                            (self.networks._backward_map, self.target_backward)):
+            for p, tp in zip(net.parameters(), target.parameters()):
+                tp.lerp_(p, tau)
+
+    # -- acting and export ----------------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, z: torch.Tensor) -> np.ndarray:
+        return self.networks._actor(self.normalize(torch.from_numpy(obs)), z).numpy()
+
+    def to_bfm(self, metadata: dict) -> BFM:
+        """A frozen copy for export: the inference model never shares tensors with training."""
+        return BFM(self.model_config, copy.deepcopy(self.networks), metadata)
+
+    def state_dict(self) -> dict:
+        return {
+            "networks": self.networks.state_dict(),
+            "target_backward": self.target_backward.state_dict(),
+            "target_forward": self.target_forward.state_dict(),
+            "fb_optimizer": self.fb_optimizer.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.networks.load_state_dict(state["networks"])
+        self.target_backward.load_state_dict(state["target_backward"])
+        self.target_forward.load_state_dict(state["target_forward"])
+        self.fb_optimizer.load_state_dict(state["fb_optimizer"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.updates = state["updates"]

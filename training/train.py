@@ -1,0 +1,239 @@
+"""Pre-train the humanoid BFM: reward-free FB on online data, with scripted motions as the behaviour prior.
+
+    python -m training.train --run-dir runs/default --minutes 90
+    python -m training.train --run-dir runs/default          # resumes from runs/default/snapshot.pt
+
+Writes to the run folder: `log.jsonl` (losses, data statistics, quick evaluations), `snapshot.pt` (everything
+needed to resume, written atomically every few minutes), `checkpoint/` (the latest model in the public layout
+plus our metadata and inference buffer), `best/` (the best by quick evaluation) and `training.png`.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import model
+import sim
+from sim.scripts import motion_script_names, play_motion_script
+from training.buffer import ReplayBuffer
+from training.collect import Collector, backend_spec
+from training.config import TrainConfig
+from training.fb import FBAgent, MotionSet
+
+
+def record_motions(cfg: TrainConfig, env, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
+    """Play every scripted motion a few times with small noise: the unlabelled behaviour data set.
+
+    A script that topples the humanoid is cut where the head drops below `fall_head_height`: the prior should
+    show behaviours, not falls.
+    """
+    episodes = []
+    for name in motion_script_names():
+        for _ in range(cfg.motion_episodes_per_script):
+            episode = play_motion_script(env, name, seed=int(rng.integers(2**31)), noise=cfg.motion_noise)
+            head = sim.extract_features(env, episode["qpos"], episode["qvel"], None).head_height
+            fallen = np.flatnonzero(head < cfg.fall_head_height)
+            steps = len(episode["action"]) if len(fallen) == 0 else fallen[0] - 1
+            if steps >= cfg.seq_length:
+                episodes.append({k: v[: steps + 1] if k != "action" else v[:steps] for k, v in episode.items()})
+    return episodes
+
+
+def motion_transitions(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The motions as buffer transitions (next physics state included, ctrl where the script recorded it)."""
+    def cat(key, first):
+        return np.concatenate([e[key][1:] if first else e[key] for e in episodes]).astype(np.float32)
+    obs = np.concatenate([e["obs"][:-1] for e in episodes]).astype(np.float32)
+    action = cat("action", False)
+    ctrl = cat("ctrl", False) if all("ctrl" in e for e in episodes) else np.zeros_like(action)
+    return {"obs": obs, "action": action, "next_obs": cat("obs", True), "next_qpos": cat("qpos", True),
+            "next_qvel": cat("qvel", True), "ctrl": ctrl}
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+class Run:
+    """The state of one training run and its files; `step` advances it by one env step and its updates."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        self.dir = Path(cfg.run_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.collector = Collector(cfg, self.rng)
+        env = self.collector.envs[0]
+        self.agent = FBAgent(cfg, env.obs_dim, env.action_dim)
+        dims = {"obs": env.obs_dim, "next_obs": env.obs_dim, "action": env.action_dim, "ctrl": env.nu,
+                "next_qpos": env.nq, "next_qvel": env.nv}
+        self.buffer = ReplayBuffer(cfg.buffer_capacity, dims)
+        self.env_steps = 0
+        self.wall_s = 0.0
+        self.best_score = -np.inf
+        self.motion_episodes = record_motions(cfg, sim.make_backend(backend_spec(cfg)), self.rng) if cfg.bc_coef > 0 or cfg.motion_z_ratio > 0 else []
+        self.motions = MotionSet.from_episodes(self.motion_episodes, cfg.seq_length) if self.motion_episodes else None
+        if not self.resume():
+            if self.motion_episodes:
+                self.buffer.add(**motion_transitions(self.motion_episodes))
+            (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+
+    # -- the loop -------------------------------------------------------------------------------------------------
+
+    def sample_z(self, n: int) -> torch.Tensor:
+        if self.buffer.size == 0:  # nothing to take goals from yet; these z only label random-action steps
+            return torch.zeros(n, self.cfg.z_dim)
+        goal_obs = self.buffer.sample(n, self.rng, ("next_obs",))["next_obs"]
+        return self.agent.sample_z(n, goal_obs, self.motions, self.rng)
+
+    def step(self) -> dict[str, float] | None:
+        cfg = self.cfg
+        warm = self.buffer.size >= cfg.warmup_steps
+        self.collector.step(self.agent.act if warm else None, self.sample_z, self.buffer)
+        self.env_steps += cfg.num_envs
+        metrics = None
+        if warm:
+            for _ in range(cfg.updates_per_env_step):
+                metrics = self.agent.update(self.buffer.sample(cfg.batch_size, self.rng), self.motions, self.rng)
+        return metrics
+
+    def train(self) -> Path:
+        cfg = self.cfg
+        start = time.monotonic() - self.wall_s
+        last_snapshot = time.monotonic()
+        progress = tqdm(total=cfg.total_updates, initial=self.agent.updates, desc="updates", mininterval=5)
+        while self.agent.updates < cfg.total_updates:
+            before = self.agent.updates
+            metrics = self.step()
+            self.wall_s = time.monotonic() - start
+            progress.update(self.agent.updates - before)
+            if metrics and self.agent.updates % cfg.log_every == 0:
+                self.log(metrics | self.data_stats())
+            if cfg.eval_every and metrics and self.agent.updates % cfg.eval_every == 0:
+                self.export_and_evaluate()
+            if time.monotonic() - last_snapshot > 60 * cfg.snapshot_minutes:
+                self.snapshot()
+                self.export(self.dir / "checkpoint")
+                last_snapshot = time.monotonic()
+            if cfg.minutes and self.wall_s > 60 * cfg.minutes:
+                break
+        progress.close()
+        self.snapshot()
+        checkpoint = self.export(self.dir / "checkpoint")
+        plot_log(self.dir / "log.jsonl", self.dir / "training.png")
+        return checkpoint
+
+    def data_stats(self) -> dict[str, float]:
+        recent = self.buffer.arrays["next_qpos"][max(0, self.buffer.cursor - 5000): self.buffer.cursor]
+        return {
+            "episodes": self.collector.episodes,
+            "fall_fraction": self.collector.falls / max(1, self.collector.episodes),
+            "recent_torso_height": float(recent[:, 2].mean()) if len(recent) else float("nan"),
+        }
+
+    def log(self, record: dict) -> None:
+        record = {"updates": self.agent.updates, "env_steps": self.env_steps, "wall_s": round(self.wall_s, 1)} | record
+        with open(self.dir / "log.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    # -- files ------------------------------------------------------------------------------------------------------
+
+    def export(self, folder: Path) -> Path:
+        """The current model as a checkpoint folder with metadata and an inference buffer."""
+        cfg = self.cfg
+        env = self.collector.envs[0]
+        metadata = {
+            "backend": env.spec(),
+            "control_dt": env.control_dt,
+            "training": {"config": cfg.to_dict(), "git_commit": git_commit(), "updates": self.agent.updates,
+                         "env_steps": self.env_steps, "wall_hours": round(self.wall_s / 3600, 3),
+                         "dataset_size": self.buffer.size, "motion_transitions": len(self.motions or [])},
+        }
+        bfm = self.agent.to_bfm(metadata)
+        bfm.save(folder)
+        index = self.rng.choice(self.buffer.size, size=min(cfg.buffer_export_size, self.buffer.size), replace=False)
+        arrays = self.buffer.arrays
+        model.save_inference_buffer(folder, {
+            "qpos": arrays["next_qpos"][index], "qvel": arrays["next_qvel"][index],
+            "ctrl": arrays["ctrl"][index].astype(np.float16), "action": arrays["action"][index].astype(np.float16),
+        })
+        return folder
+
+    def export_and_evaluate(self) -> None:
+        from training.evaluate import quick_score  # evaluation imports the heavy rollout machinery lazily
+
+        folder = self.export(self.dir / "checkpoint")
+        scores = quick_score(folder, seed=self.cfg.seed)
+        self.log({"eval": scores})
+        if scores["score"] > self.best_score:
+            self.best_score = scores["score"]
+            self.export(self.dir / "best")
+            (self.dir / "best" / "quick_eval.json").write_text(json.dumps(scores, indent=2))
+
+    def snapshot(self) -> None:
+        state = {
+            "agent": self.agent.state_dict(),
+            "buffer": {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in self.buffer.state_dict().items()},
+            "buffer_cursor": self.buffer.cursor, "env_steps": self.env_steps, "wall_s": self.wall_s, "best_score": self.best_score,
+            "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+        }
+        tmp = self.dir / "snapshot.pt.tmp"
+        torch.save(state, tmp)
+        tmp.replace(self.dir / "snapshot.pt")
+
+    def resume(self) -> bool:
+        file = self.dir / "snapshot.pt"
+        if not file.is_file():
+            return False
+        state = torch.load(file, weights_only=True)
+        self.agent.load_state_dict(state["agent"])
+        self.buffer.load_state_dict({k: v.numpy() for k, v in state["buffer"].items()}, state["buffer_cursor"])
+        self.env_steps, self.wall_s, self.best_score = state["env_steps"], state["wall_s"], state["best_score"]
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        return True
+
+
+def plot_log(log_file: Path, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    records = [json.loads(line) for line in log_file.read_text().splitlines()] if log_file.is_file() else []
+    losses = [r for r in records if "fb_loss" in r]
+    evals = [r for r in records if "eval" in r]
+    keys = ["fb_loss", "ortho_loss", "q_loss", "actor_q", "actor_bc", "fall_fraction"]
+    fig, axes = plt.subplots(1, len(keys) + 1, figsize=(4 * (len(keys) + 1), 3.2))
+    for ax, key in zip(axes, keys):
+        ax.plot([r["updates"] for r in losses], [r.get(key, np.nan) for r in losses])
+        ax.set_title(key)
+        ax.set_xlabel("updates")
+    for name in (evals[0]["eval"] if evals else {}):
+        axes[-1].plot([r["updates"] for r in evals], [r["eval"][name] for r in evals], marker="o", label=name)
+    axes[-1].set_title("quick evaluation")
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=80)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    cfg = TrainConfig.from_args(argv)
+    print(Run(cfg).train())
+
+
+if __name__ == "__main__":
+    main()

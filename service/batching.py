@@ -1,0 +1,108 @@
+"""The /act micro-batcher: concurrent requests that arrive within a short window share one forward pass.
+
+One consumer task per `mean` flag (the stochastic policy draws noise for the whole batch, so the two kinds
+cannot share a pass). A batch closes when its window ends or it holds `max_rows` rows; while it runs on the
+compute thread the next one is already filling, so under load batches grow by themselves.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass
+
+import numpy as np
+
+from model import BFM
+
+
+@dataclass
+class _Pending:
+    obs: np.ndarray  # n x obs_dim
+    z: np.ndarray  # 1 x z_dim or n x z_dim
+    future: asyncio.Future
+
+
+class ActBatcher:
+    def __init__(
+        self,
+        model: BFM,
+        executor: Executor,
+        window_s: float,
+        max_rows: int,
+        on_batch: Callable[[int, int], None] = lambda requests, rows: None,
+    ) -> None:
+        self.model = model
+        self.executor = executor
+        self.window_s = window_s
+        self.max_rows = max_rows
+        self.on_batch = on_batch
+        self._queues: dict[bool, asyncio.Queue[_Pending]] = {}
+        self._consumers: list[asyncio.Task] = []
+
+    def start(self) -> None:
+        for mean in (True, False):
+            self._queues[mean] = asyncio.Queue()
+            self._consumers.append(asyncio.create_task(self._consume(mean), name=f"act-batcher-{mean}"))
+
+    async def stop(self) -> None:
+        for task in self._consumers:
+            task.cancel()
+        await asyncio.gather(*self._consumers, return_exceptions=True)
+        self._consumers.clear()
+
+    async def act(self, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
+        """Actions (n x action_dim) for obs (n x obs_dim) with z (1 or n rows), checked by the caller."""
+        future = asyncio.get_running_loop().create_future()
+        self._queues[mean].put_nowait(_Pending(obs, z, future))
+        return await future
+
+    async def _collect(self, queue: asyncio.Queue[_Pending]) -> list[_Pending]:
+        loop = asyncio.get_running_loop()
+        batch = [await queue.get()]
+        rows = len(batch[0].obs)
+        deadline = loop.time() + self.window_s
+        while rows < self.max_rows:
+            if queue.empty():
+                remaining = deadline - loop.time()
+                if remaining <= 0:
+                    break
+                try:
+                    batch.append(await asyncio.wait_for(queue.get(), remaining))
+                except TimeoutError:
+                    break
+            else:
+                batch.append(queue.get_nowait())
+            rows += len(batch[-1].obs)
+        return [p for p in batch if not p.future.done()]  # a caller that went away needs no answer
+
+    async def _consume(self, mean: bool) -> None:
+        queue = self._queues[mean]
+        loop = asyncio.get_running_loop()
+        while True:
+            batch = await self._collect(queue)
+            if not batch:
+                continue
+            try:
+                actions = await loop.run_in_executor(self.executor, self._forward, batch, mean)
+            except Exception as error:  # the inputs were checked: this is a bug, tell every caller
+                for pending in batch:
+                    if not pending.future.done():
+                        pending.future.set_exception(error)
+                continue
+            start = 0
+            for pending in batch:
+                n = len(pending.obs)
+                if not pending.future.done():
+                    pending.future.set_result(actions[start : start + n])
+                start += n
+            self.on_batch(len(batch), start)
+
+    def _forward(self, batch: list[_Pending], mean: bool) -> np.ndarray:
+        if len(batch) == 1:
+            obs, z = batch[0].obs, batch[0].z
+        else:
+            obs = np.concatenate([p.obs for p in batch])
+            z = np.concatenate([np.broadcast_to(p.z, (len(p.obs), p.z.shape[1])) for p in batch])
+        return self.model.act(obs, z, mean=mean).numpy()

@@ -1,0 +1,45 @@
+"""Shared dependencies of the routers: the loaded state, the settings, and run-time shape checks."""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import Request
+from starlette.requests import HTTPConnection
+
+from service.errors import ServiceError, bad_input
+from service.settings import Settings
+from service.state import ServiceState
+
+
+def get_state(connection: HTTPConnection) -> ServiceState:
+    state = getattr(connection.app.state, "service", None)
+    if state is None:
+        raise ServiceError(503, "the model is still loading", headers={"Retry-After": "1"})
+    return state
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def check_width(array: np.ndarray, width: int, name: str) -> np.ndarray:
+    """The array's last dimension must be `width` (the model's obs, z or action size, or nq/nv)."""
+    if array.shape[-1] != width:
+        shape = "(N, %d)" % width if array.ndim == 2 else "(%d,)" % width
+        raise bad_input(f"{name}: expected {shape} or ({width},), got shape {list(array.shape)}")
+    return array
+
+
+def check_rows(array: np.ndarray, limit: int, name: str) -> np.ndarray:
+    """At most `limit` rows (an operator limit from Settings)."""
+    if array.ndim == 2 and array.shape[0] > limit:
+        raise bad_input(f"{name}: at most {limit} rows per request, got {array.shape[0]}")
+    return array
+
+
+def check_match(array: np.ndarray, rows: int, name: str, what: str = "obs") -> np.ndarray:
+    """One row for all, or one row per row of `what`."""
+    n = 1 if array.ndim == 1 else array.shape[0]
+    if n not in (1, rows):
+        raise bad_input(f"{name}: expected 1 row or {rows} rows (one per {what} row), got {n}")
+    return array

@@ -1,0 +1,63 @@
+"""Errors that become clean JSON answers: 4xx for anything a request did wrong, never a traceback."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
+
+log = logging.getLogger("service")
+
+
+class ServiceError(Exception):
+    """An answer other than success: status, a message for the client, optional headers (Retry-After)."""
+
+    def __init__(self, status: int, detail: str, headers: dict[str, str] | None = None) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+        self.headers = headers
+
+
+def bad_input(detail: str) -> ServiceError:
+    """The request is well-formed but cannot be served as asked (wrong shape, unknown name, ...)."""
+    return ServiceError(422, detail)
+
+
+def error_body(detail: str, errors: list[dict] | None = None) -> dict:
+    return {"detail": detail} if errors is None else {"detail": detail, "errors": errors}
+
+
+def _validation_errors(error: RequestValidationError) -> tuple[str, list[dict]]:
+    # Only loc, msg and type: pydantic's `input` may echo megabytes of the body or hold numpy arrays.
+    errors = []
+    for item in error.errors():
+        loc = [str(part) for part in item.get("loc", ()) if part != "body"]
+        msg = str(item.get("msg", "invalid")).removeprefix("Value error, ")
+        errors.append({"loc": loc, "msg": msg, "type": str(item.get("type", "value_error"))})
+    summary = "; ".join(f"{'.'.join(e['loc']) or 'body'}: {e['msg']}" for e in errors[:10])
+    return summary or "invalid request", errors
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ServiceError)
+    async def _service_error(request: Request, error: ServiceError) -> JSONResponse:
+        return JSONResponse(error_body(error.detail), status_code=error.status, headers=error.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, error: RequestValidationError) -> JSONResponse:
+        summary, errors = _validation_errors(error)
+        return JSONResponse(error_body(summary, errors), status_code=422)
+
+    @app.exception_handler(HTTPException)
+    async def _http_error(request: Request, error: HTTPException) -> JSONResponse:
+        return JSONResponse(error_body(str(error.detail)), status_code=error.status_code, headers=error.headers)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, error: Exception) -> JSONResponse:
+        # A bug, not a bad request: log it here, tell the client only that it happened.
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return JSONResponse(error_body("internal error; the server log has the details"), status_code=500)

@@ -1,0 +1,48 @@
+"""The named things a request may ask for (rewards, poses, clips), looked up in sim/ with 4xx-ready errors.
+
+Names only: a clip name is never treated as a path (sim's `load_clip` also opens files, which a remote
+caller must not be able to do).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import sim
+from sim import motions
+
+from service.errors import bad_input
+
+
+def reward(spec: dict) -> sim.Reward:
+    try:
+        return sim.parse_reward(spec)
+    except (ValueError, TypeError, KeyError, RecursionError) as error:
+        raise bad_input(str(error).strip("\"'")) from None
+
+
+def pose_names() -> list[str]:
+    return list(sim.pose_names())
+
+
+def pose(name: str) -> tuple[np.ndarray, np.ndarray]:
+    if name not in pose_names():
+        raise bad_input(f"unknown pose {name!r}; known poses: {pose_names()}")
+    return sim.get_pose(name)
+
+
+def clip_names() -> list[str]:
+    return list(motions.clip_names())
+
+
+def clip(name: str) -> motions.Clip:
+    if name not in clip_names():
+        raise bad_input(f"unknown clip {name!r}; known clips: {clip_names()}")
+    return motions.load_clip(name)
+
+
+def clip_from_qpos(qpos: np.ndarray, fps: float) -> motions.Clip:
+    try:
+        return motions.clip_from_qpos(qpos, fps)
+    except ValueError as error:
+        raise bad_input(f"tracking.qpos: {error}") from None

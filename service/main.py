@@ -1,0 +1,78 @@
+"""The FastAPI app: `create_app(settings)` wires the routers, and its lifespan loads everything once."""
+
+from __future__ import annotations
+
+import asyncio
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from service.batching import ActBatcher
+from service.errors import install_error_handlers
+from service.metrics import Metrics, MetricsMiddleware
+from service.recording import Recorder
+from service.rollouts import RolloutPool
+from service.routers import act, health, infer, model, rollout
+from service.schemas import ErrorResponse
+from service.security import APIKeyMiddleware
+from service.settings import Settings, get_settings
+from service.state import ServiceState, load_state
+
+DESCRIPTION = """A behavioural foundation model (forward-backward, Meta Motivo style) for the MuJoCo humanoid:
+turn a reward, a goal pose or a motion into a task latent z, act with it, or run whole rollouts server-side.
+
+Every POST also accepts `application/msgpack` bodies (numpy arrays as raw typed buffers, see `bfm_client.codec`)
+and answers msgpack when sent `Accept: application/msgpack`. Errors are JSON `{"detail": ...}`.
+"""
+ERRORS = {
+    status: {"model": ErrorResponse, "description": text}
+    for status, text in {
+        400: "undecodable body", 401: "missing or wrong X-API-Key", 413: "body too large",
+        422: "invalid request (shape, NaN, unknown name, limits)", 503: "busy (see Retry-After) or loading",
+    }.items()
+}
+
+
+def create_app(settings: Settings | None = None, preloaded: ServiceState | None = None) -> FastAPI:
+    """The app for `settings` (default: from the environment); `preloaded` skips loading in the lifespan."""
+    settings = settings or get_settings()
+    metrics = Metrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        state = preloaded or await asyncio.to_thread(load_state, settings)
+        state.metrics = metrics
+        state.batcher = ActBatcher(
+            state.model, state.compute, settings.act_batch_window_ms / 1e3, settings.act_max_batch_rows, metrics.record_batch
+        )
+        state.batcher.start()
+        state.recorder = Recorder(state.backend.model, state.backend.control_dt)
+        state.rollouts = RolloutPool(settings.rollout_workers, state.backend.spec(), metrics)
+        app.state.service = state
+        try:
+            yield
+        finally:
+            app.state.service = None
+            await state.batcher.stop()
+            state.rollouts.close()
+            state.recorder.close()
+            state.close()
+
+    app = FastAPI(
+        title="BFM humanoid inference service",
+        description=DESCRIPTION,
+        version="0.1.0",
+        lifespan=lifespan,
+        responses=ERRORS,
+        max_body_size=settings.max_body_bytes,
+    )
+    app.state.settings = settings
+    app.state.metrics = metrics
+    app.state.service = None
+    install_error_handlers(app)
+    for router in (health.router, model.router, infer.router, act.router, rollout.router):
+        app.include_router(router)
+    if settings.api_key is not None:
+        app.add_middleware(APIKeyMiddleware, api_key=settings.api_key.get_secret_value())
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    return app

@@ -1,0 +1,65 @@
+"""Prometheus metrics (a registry per app, so several apps in one process never collide) and their middleware."""
+
+from __future__ import annotations
+
+import time
+
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60)
+BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 4096, 16384)
+
+
+class Metrics:
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        r = self.registry
+        self.requests = Counter("bfm_requests_total", "HTTP requests by route and status", ["route", "method", "status"], registry=r)
+        self.latency = Histogram("bfm_request_seconds", "HTTP latency by route (to the last byte)", ["route", "method"], buckets=LATENCY_BUCKETS, registry=r)
+        self.batch_rows = Histogram("bfm_act_batch_rows", "rows per /act forward pass", buckets=BATCH_BUCKETS, registry=r)
+        self.batch_requests = Histogram("bfm_act_batch_requests", "requests per /act forward pass", buckets=BATCH_BUCKETS, registry=r)
+        self.rollouts_in_flight = Gauge("bfm_rollouts_in_flight", "rollouts being simulated", registry=r)
+        self.rollouts = Counter("bfm_rollouts_total", "rollouts by outcome", ["status"], registry=r)
+        self.steps = Counter("bfm_sim_steps_total", "control steps simulated", registry=r)
+        self.ws_frames = Counter("bfm_ws_frames_total", "WebSocket /act/stream frames answered", registry=r)
+
+    def render(self) -> tuple[bytes, str]:
+        return generate_latest(self.registry), CONTENT_TYPE_LATEST
+
+    def record_batch(self, requests: int, rows: int) -> None:
+        self.batch_requests.observe(requests)
+        self.batch_rows.observe(rows)
+
+
+class MetricsMiddleware:
+    """Counts and times every HTTP request by its route template, and adds a Server-Timing header."""
+
+    def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = 500
+
+        async def timed_send(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+                duration_ms = (time.perf_counter() - started) * 1e3
+                message["headers"] = [*message.get("headers", []), (b"server-timing", f"app;dur={duration_ms:.3f}".encode())]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, timed_send)
+        finally:
+            route = scope.get("route")
+            # The template, never the raw path: unknown paths must not grow the label set.
+            name = getattr(route, "path", "unmatched")
+            method = scope.get("method", "")
+            self.metrics.requests.labels(name, method, str(status)).inc()
+            self.metrics.latency.labels(name, method).observe(time.perf_counter() - started)

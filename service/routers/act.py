@@ -1,0 +1,99 @@
+"""Acting: batched /act, Q-values for ranking behaviours, and the closed-loop WebSocket stream."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import numpy as np
+from bfm_client import codec
+from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from service.deps import check_match, check_rows, check_width, get_state
+from service.errors import ServiceError, bad_input
+from service.schemas import ActRequest, ActResponse, StreamFrame, ValueRequest, ValueResponse
+from service.state import ServiceState
+from service.wire import WireRoute, encode, respond
+
+router = APIRouter(tags=["act"], route_class=WireRoute)
+State = Annotated[ServiceState, Depends(get_state)]
+
+
+def _checked_obs(state: ServiceState, obs: np.ndarray, name: str = "obs") -> np.ndarray:
+    return check_rows(check_width(obs, state.model.obs_dim, name), state.settings.max_batch, name)
+
+
+def _checked_z(state: ServiceState, z: np.ndarray, rows: int, name: str = "z") -> np.ndarray:
+    return check_match(check_width(z, state.model.z_dim, name), rows, name)
+
+
+async def _act(state: ServiceState, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
+    obs = _checked_obs(state, obs)
+    z = _checked_z(state, z, 1 if obs.ndim == 1 else len(obs))
+    action = await state.batcher.act(np.atleast_2d(obs), np.atleast_2d(z), mean)
+    return action[0] if obs.ndim == 1 else action
+
+
+@router.post("/act", response_model=ActResponse, summary="pi(s, z): actions for observations under z (batched)")
+async def act(request: Request, body: ActRequest, state: State):
+    return respond(request, {"action": await _act(state, body.obs, body.z, body.mean)})
+
+
+def _q_values(state: ServiceState, body: ValueRequest) -> np.ndarray | float:
+    model = state.model
+    obs = _checked_obs(state, body.obs)
+    n = 1 if obs.ndim == 1 else len(obs)
+    action = check_width(body.action, model.action_dim, "action")
+    if (1 if action.ndim == 1 else len(action)) != n:
+        raise bad_input(f"action: expected {n} rows (one per obs row), got {len(np.atleast_2d(action))}")
+    z_policy = _checked_z(state, body.z_policy, n, "z_policy")
+    z_reward = _checked_z(state, body.z_reward, n, "z_reward")
+    q = model.q_value(obs, action, z_policy, z_reward).numpy()
+    return float(q[0]) if obs.ndim == 1 else q
+
+
+@router.post("/value", response_model=ValueResponse, summary="Q(s, a; z_policy, z_reward) to rank behaviours for a task")
+async def value(request: Request, body: ValueRequest, state: State):
+    return respond(request, {"q": await state.run(_q_values, state, body)})
+
+
+@router.websocket("/act/stream")
+async def act_stream(websocket: WebSocket, state: State) -> None:
+    """Closed loop: each message {"obs": [...], "z"?: [...], "mean"?: bool} is answered {"action": [...], "step": k}.
+
+    Text frames carry JSON and are answered in JSON; binary frames carry msgpack and are answered in msgpack.
+    z and mean persist from frame to frame. A bad frame is answered {"error": ...} and the stream goes on.
+    """
+    await websocket.accept()
+    z, mean, step = None, True, 0
+    try:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            binary = message.get("bytes") is not None
+            try:
+                payload = codec.unpackb(message["bytes"]) if binary else json.loads(message.get("text") or "")
+                frame = StreamFrame.model_validate(payload)
+                if frame.z is not None:
+                    z = check_width(frame.z, state.model.z_dim, "z")
+                if frame.mean is not None:
+                    mean = frame.mean
+                if z is None:
+                    raise bad_input("z: send z (in this frame or an earlier one) before acting")
+                reply = {"action": await _act(state, frame.obs, z, mean), "step": step}
+                step += 1
+                state.metrics.ws_frames.inc()
+            except ValidationError as error:
+                reply = {"error": "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in error.errors())}
+            except ServiceError as error:
+                reply = {"error": error.detail}
+            except (ValueError, TypeError) as error:  # undecodable JSON or msgpack
+                reply = {"error": f"cannot decode the frame: {error}"}
+            if binary:
+                await websocket.send_bytes(encode(reply, msgpack=True))
+            else:
+                await websocket.send_text(encode(reply, msgpack=False).decode())
+    except WebSocketDisconnect:
+        return

@@ -1,0 +1,118 @@
+"""Task descriptions to z: reward (samples or a spec on the cached buffer), goal, tracking.
+
+Plain functions over the loaded state, run on its compute thread; /infer/* answers them and /rollout uses
+them to turn its task into z. Dimension checks happen here, against the model and backend.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from service import library
+from service.deps import check_rows, check_width
+from service.errors import bad_input
+from service.schemas import GoalRequest, RewardInference, RewardSamples, TrackingRequest
+from service.state import ServiceState
+
+
+@dataclass
+class InferredZ:
+    z: np.ndarray  # (z_dim,) or (N, z_dim)
+    method: str
+    num_samples: int | None = None
+    source: str | None = None
+
+
+def _numpy(tensor: torch.Tensor) -> np.ndarray:
+    return tensor.detach().cpu().numpy()
+
+
+def _from_weights(state: ServiceState, embeddings: torch.Tensor, reward: np.ndarray, how: RewardInference) -> np.ndarray:
+    model, method = state.model, how.resolved_method
+    if method == "lstsq":
+        z = model.infer_reward_lstsq_from_embeddings(embeddings, reward, ridge=how.ridge)
+    else:
+        z = model.infer_reward_from_embeddings(embeddings, reward, weighted=method == "weighted")
+    return _numpy(z)
+
+
+def reward_from_samples(state: ServiceState, samples: RewardSamples, how: RewardInference) -> InferredZ:
+    model = state.model
+    next_obs = check_width(samples.next_obs, model.obs_dim, "samples.next_obs")
+    check_rows(next_obs, state.settings.max_samples, "samples.next_obs")
+    if samples.reward.shape[0] != next_obs.shape[0]:
+        raise bad_input(f"samples.reward: expected {next_obs.shape[0]} values (one per next_obs row), got {samples.reward.shape[0]}")
+    if how.resolved_method == "lstsq":
+        z = model.infer_reward_lstsq(next_obs, samples.reward, ridge=how.ridge)
+    else:
+        z = model.infer_reward(next_obs, samples.reward, weighted=how.resolved_method == "weighted")
+    return InferredZ(_numpy(z), how.resolved_method, len(next_obs), "samples")
+
+
+def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> InferredZ:
+    reward_fn = library.reward(spec)
+    buffer = state.buffer
+    if buffer is None:
+        raise bad_input(
+            "this checkpoint has no inference buffer, so a reward by name cannot be relabelled on it; "
+            "send your own reward samples: {'samples': {'next_obs': [[...]], 'reward': [...]}}"
+        )
+    n = min(how.num_samples or len(buffer), len(buffer), state.settings.max_samples)
+    rows = np.arange(len(buffer))
+    if n < len(buffer):  # a random subset, reproducible by seed (0 by default)
+        rows = np.sort(np.random.default_rng(how.seed or 0).choice(len(buffer), n, replace=False))
+    features = buffer.features if len(rows) == len(buffer) else buffer.features[rows]
+    embeddings = buffer.embeddings if len(rows) == len(buffer) else buffer.embeddings[torch.from_numpy(rows)]
+    reward = reward_fn(features).astype(np.float32)
+    if not np.isfinite(reward).all():
+        raise bad_input(f"reward {spec} is not finite on some buffer states")
+    if how.resolved_method != "lstsq" and not np.any(reward):
+        raise bad_input(f"reward {spec} is zero on every buffer state used, so it gives z no direction")
+    return InferredZ(_from_weights(state, embeddings, reward, how), how.resolved_method, len(rows), "buffer")
+
+
+def goal(state: ServiceState, request: GoalRequest) -> InferredZ:
+    model, backend = state.model, state.backend
+    if request.pose is not None:
+        qpos, qvel = library.pose(request.pose)
+        obs = backend.observation_from_state(qpos, qvel)
+    elif request.qpos is not None:
+        qpos = check_rows(check_width(request.qpos, backend.nq, "goal.qpos"), state.settings.max_batch, "goal.qpos")
+        qvel = np.zeros(qpos.shape[:-1] + (backend.nv,)) if request.qvel is None else request.qvel
+        check_width(qvel, backend.nv, "goal.qvel")
+        if qvel.shape[:-1] != qpos.shape[:-1]:
+            raise bad_input(f"goal.qvel: expected shape {list(qpos.shape[:-1]) + [backend.nv]}, got {list(qvel.shape)}")
+        obs = backend.observations_from_states(np.atleast_2d(qpos), np.atleast_2d(qvel))
+        obs = obs[0] if qpos.ndim == 1 else obs
+    else:
+        obs = check_rows(check_width(request.obs, model.obs_dim, "goal.obs"), state.settings.max_batch, "goal.obs")
+    z = _numpy(model.infer_goal(obs))
+    return InferredZ(z[0] if obs.ndim == 1 else z, "goal")
+
+
+def tracking_observations(state: ServiceState, request: TrackingRequest) -> tuple[np.ndarray, "library.motions.Clip | None"]:
+    """The target observations, one per control step, and the clip resampled to the control rate (if any)."""
+    backend, limit = state.backend, state.settings.max_clip_frames
+    if request.obs is not None:
+        obs = check_width(request.obs, state.model.obs_dim, "tracking.obs")
+        return check_rows(obs, limit, "tracking.obs"), None
+    if request.clip is not None:
+        clip = library.clip(request.clip)
+    else:
+        check_rows(request.qpos, limit, "tracking.qpos")
+        clip = library.clip_from_qpos(request.qpos, request.fps)
+    if clip.duration * (1.0 / backend.control_dt) + 1 > limit:
+        raise bad_input(f"tracking: the clip is {clip.duration:.1f} s, more than {limit} control steps")
+    clip = clip.resample(1.0 / backend.control_dt)
+    if len(clip) < 2:
+        raise bad_input("tracking: the clip is shorter than one control step")
+    # z_t tracks the frame the humanoid should reach after step t: the clip from its second frame on.
+    return backend.observations_from_states(clip.qpos, clip.qvel)[1:], clip
+
+
+def tracking(state: ServiceState, request: TrackingRequest) -> InferredZ:
+    obs, _ = tracking_observations(state, request)
+    return InferredZ(_numpy(state.model.infer_tracking(obs)), "tracking")

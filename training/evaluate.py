@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import functools
 import json
 import time
 from collections import defaultdict
@@ -55,7 +56,8 @@ class EvalConfig:
     tracking_random_z: int = 8  # random latents per seed for the tracking baseline
     qpos_noise: float = 0.02  # rad, std of the joint-angle noise of standing (and tracking) starts
     qvel_noise: float = 0.05  # std of the velocity noise of those starts
-    batch_size: int = 128  # environments stepped together
+    batch_size: int = 64  # environments stepped together (more only adds copies: the per-env step dominates)
+    torch_threads: int = 1  # for the actor calls, restored after (0: leave as is); small batches gain nothing from more
     write: bool = True  # write eval.json and eval.md into the checkpoint folder
 
     @classmethod
@@ -91,13 +93,14 @@ class Trace:
 class Engine:
     """Steps batches of environments of one backend with one batched actor call per step."""
 
-    def __init__(self, bfm: model.BFM, env, batch_size: int):
-        self.bfm, self.env, self.batch_size = bfm, env, batch_size
-        self.pool = [env]  # copies made on demand (a copy is far cheaper than building a backend)
+    def __init__(self, bfm: model.BFM, backend: dict[str, Any], batch_size: int):
+        self.bfm, self.batch_size = bfm, batch_size
+        self.pool = _env_pool(json.dumps(backend, sort_keys=True))
+        self.env = self.pool[0]
 
     def _envs(self, n: int) -> list:
         while len(self.pool) < n:
-            self.pool.append(copy.deepcopy(self.env))
+            self.pool.append(copy.deepcopy(self.env))  # far cheaper than building a backend, still ~50 ms
         return self.pool[:n]
 
     def run(self, groups: list[Group], steps: int, rewards: list[sim.Reward] = ()) -> list[Trace]:
@@ -147,6 +150,12 @@ class Engine:
             for j, r in enumerate(rewards):
                 reward[:, t, j] = np.where(alive, r(joined), 0.0)
         return dict(qpos=qpos, qvel=qvel, reward=reward, head=head, failed=~alive)
+
+
+@functools.cache
+def _env_pool(backend: str) -> list:
+    """Environments of one backend, kept between calls: the trainer evaluates every few minutes."""
+    return [sim.make_backend(json.loads(backend))]
 
 
 # ---- statistics -----------------------------------------------------------------------------------------------
@@ -266,7 +275,7 @@ def tracking_references(engine: Engine, bfm: model.BFM, config: EvalConfig) -> d
     """name -> (qpos, qvel) frames at the control rate: the shipped clips and held-out simulator trajectories."""
     env, frames = engine.env, config.tracking_length + 1
     refs = {}
-    for name in sim.clip_names() if hasattr(sim, "clip_names") else []:
+    for name in sim.clip_names():
         clip = sim.load_clip(name).resample(1.0 / env.control_dt)
         refs[f"clip/{name}"] = (np.asarray(clip.qpos[:frames], np.float64), np.asarray(clip.qvel[:frames], np.float64))
     n = config.tracking_trajectories
@@ -390,15 +399,31 @@ def evaluate(checkpoint_path: str | Path, config: EvalConfig | dict | None = Non
     started = time.perf_counter()
     folder = Path(checkpoint_path)
     bfm = model.load(folder)
-    env = sim.make_backend(bfm.metadata.get("backend"))
+    engine = Engine(bfm, bfm.metadata.get("backend") or {"id": "dmc_humanoid"}, config.batch_size)
+    env = engine.env
     if (env.obs_dim, env.action_dim) != (bfm.obs_dim, bfm.action_dim):
         raise ValueError(f"{folder}: model dims ({bfm.obs_dim}, {bfm.action_dim}) do not match the backend's "
                          f"({env.obs_dim}, {env.action_dim})")
-    engine = Engine(bfm, env, config.batch_size)
+    threads = torch.get_num_threads()
+    if config.torch_threads:
+        torch.set_num_threads(config.torch_threads)
+    try:
+        results = _evaluate(folder, bfm, engine, config)
+    finally:
+        torch.set_num_threads(threads)
+    results["seconds"] = round(time.perf_counter() - started, 1)
+    if config.write:
+        (folder / "eval.json").write_text(json.dumps(results, indent=1))
+        (folder / "eval.md").write_text(markdown(results))
+    return results
+
+
+def _evaluate(folder: Path, bfm: model.BFM, engine: Engine, config: EvalConfig) -> dict[str, Any]:
+    env = engine.env
     rewards = reward_library(config)
     buffer_goals, reward_z = buffer_inputs(bfm, env, model.load_inference_buffer(folder), rewards, config)
     goals = {f"pose/{name}": sim.get_pose(name)[0] for name in sim.pose_names()} | buffer_goals
-    results: dict[str, Any] = {
+    return {
         "checkpoint": str(folder),
         "protocol": {**dataclasses.asdict(config), "backend": env.spec(), "control_dt": env.control_dt,
                      "episodes_per_cell": len(config.seeds) * config.episodes, "has_buffer": bool(reward_z)},
@@ -406,11 +431,6 @@ def evaluate(checkpoint_path: str | Path, config: EvalConfig | dict | None = Non
                        for name in config.start_sets},
         "tracking": evaluate_tracking(engine, config),
     }
-    results["seconds"] = round(time.perf_counter() - started, 1)
-    if config.write:
-        (folder / "eval.json").write_text(json.dumps(results, indent=1))
-        (folder / "eval.md").write_text(markdown(results))
-    return results
 
 
 # ---- the report ------------------------------------------------------------------------------------------------

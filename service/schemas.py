@@ -43,7 +43,8 @@ def _to_array(value: Any, ranks: tuple[int, ...]) -> np.ndarray:
         raise ValueError(f"expected at least one value per row and one row, got shape {list(array.shape)}")
     if array.shape[0] > HARD_MAX_ROWS or (array.ndim == 2 and array.shape[1] > HARD_MAX_WIDTH):
         raise ValueError(f"array of shape {list(array.shape)} is beyond the hard caps ({HARD_MAX_ROWS} x {HARD_MAX_WIDTH})")
-    array = np.ascontiguousarray(array, dtype=np.float32)
+    with np.errstate(over="ignore"):  # beyond float32 range becomes inf, refused just below
+        array = np.ascontiguousarray(array, dtype=np.float32)
     if not np.isfinite(array).all():
         raise ValueError("contains NaN or infinite values (or numbers beyond float32 range)")
     return array

@@ -1,0 +1,120 @@
+"""Bad input is a 4xx that says what was expected; auth, body cap and undecodable bodies are handled cleanly."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from bfm_client import codec
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from service_helpers import post_msgpack
+
+Z = [1.0] * 16
+OBS = [0.0] * 67
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "needle"),
+    [
+        ("/act", {"obs": [[0.0] * 66], "z": Z}, "(N, 67)"),
+        ("/act", {"obs": OBS, "z": [1.0] * 15}, "(16,)"),
+        ("/act", {"obs": [OBS, OBS], "z": [Z, Z, Z]}, "1 row or 2 rows"),
+        ("/act", {"obs": [[0.0], [1.0, 2.0]], "z": Z}, "rectangular"),
+        ("/act", {"obs": "x", "z": Z}, "array"),
+        ("/act", {"obs": OBS, "z": Z, "extra": 1}, "extra"),
+        ("/act", {"z": Z}, "obs"),
+        ("/value", {"obs": [OBS, OBS], "action": [[0.0] * 21], "z_policy": Z, "z_reward": Z}, "2 rows"),
+        ("/infer/reward", {"reward": "nope"}, "allowed: ['crouch'"),
+        ("/infer/reward", {"reward": {"name": "walk", "params": {"speed": 1}}}, "unknown params"),
+        ("/infer/reward", {"reward": {"combine": "xor", "terms": [{"name": "walk"}]}}, "unknown combine"),
+        ("/infer/reward", {"reward": "walk", "samples": {"next_obs": [OBS], "reward": [1.0]}}, "exactly one"),
+        ("/infer/reward", {"samples": {"next_obs": [OBS], "reward": [1.0, 2.0]}}, "one per next_obs row"),
+        ("/infer/reward", {"reward": "walk", "weighted": True, "method": "lstsq"}, "contradicts"),
+        ("/infer/goal", {"pose": "flying"}, "known poses"),
+        ("/infer/goal", {"qpos": [0.0] * 27}, "(28,)"),
+        ("/infer/goal", {}, "exactly one"),
+        ("/infer/tracking", {"clip": "../../etc/passwd"}, "known clips"),
+        ("/infer/tracking", {"qpos": [[0.0] * 28] * 3}, "fps"),
+        ("/infer/tracking", {"qpos": [[0.0] * 28] * 3, "fps": 30}, "quaternion"),
+        ("/rollout", {"z": Z, "steps": 100_000}, "at most 300"),
+        ("/rollout", {"z": Z, "reward": "walk"}, "exactly one"),
+        ("/rollout", {"z": Z, "init": {"pose": "nope"}}, "known poses"),
+        ("/rollout", {"z": [Z, Z], "steps": 3}, "per-step z"),
+    ],
+)
+def test_bad_input_is_422_with_a_useful_message(client, path, body, needle):
+    answer = client.post(path, json=body)
+    assert answer.status_code == 422, answer.text
+    assert needle in answer.json()["detail"], answer.json()["detail"]
+
+
+def test_nan_and_infinity_are_refused_in_json_and_msgpack(client):
+    raw = b'{"obs": [NaN, 1.0], "z": [1.0]}'
+    answer = client.post("/act", content=raw, headers={"content-type": "application/json"})
+    assert answer.status_code == 422 and "NaN" in answer.json()["detail"]
+    obs = np.zeros(67, np.float32)
+    obs[3] = np.inf
+    answer = post_msgpack(client, "/act", {"obs": obs, "z": np.ones(16, np.float32)})
+    assert answer.status_code == 422 and "NaN or infinite" in answer.json()["detail"]
+    big = client.post("/act", content=b'{"obs": [1e39], "z": [1.0]}', headers={"content-type": "application/json"})
+    assert big.status_code == 422 and "float32" in big.json()["detail"]
+
+
+def test_undecodable_bodies_are_400(client):
+    answer = client.post("/act", content=b"\xc1\x00", headers={"content-type": codec.MSGPACK})
+    assert answer.status_code == 400 and "msgpack" in answer.json()["detail"]
+    fake = codec.packb({"obs": {"__ndarray__": True, "dtype": "|O", "shape": [1], "data": b"x"}})
+    assert client.post("/act", content=fake, headers={"content-type": codec.MSGPACK}).status_code == 400
+    answer = client.post("/act", content=b"{not json", headers={"content-type": "application/json"})
+    assert 400 <= answer.status_code < 500
+
+
+def test_unknown_route_is_a_json_404(client):
+    answer = client.get("/nope")
+    assert answer.status_code == 404 and answer.json()["detail"]
+
+
+def test_deep_reward_composition_is_refused(client):
+    spec = {"name": "walk"}
+    for _ in range(20):
+        spec = {"combine": "sum", "terms": [spec]}
+    answer = client.post("/infer/reward", json={"reward": spec})
+    assert answer.status_code == 422 and "nest" in answer.json()["detail"]
+
+
+def test_api_key_protects_everything_but_health(strict_server, strict_client):
+    import httpx
+
+    with httpx.Client(base_url=strict_server.url) as anonymous:
+        assert anonymous.get("/healthz").status_code == 200
+        assert anonymous.get("/readyz").status_code == 200
+        for path in ("/model", "/metrics", "/openapi.json"):
+            assert anonymous.get(path).status_code == 401
+        wrong = anonymous.post("/act", json={"obs": OBS, "z": Z}, headers={"X-API-Key": "wrong"})
+        assert wrong.status_code == 401 and "X-API-Key" in wrong.json()["detail"]
+    assert strict_client.get("/model").status_code == 200
+    assert strict_client.post("/act", json={"obs": OBS, "z": Z}).status_code == 200
+
+
+def test_websocket_needs_the_api_key(strict_server):
+    url = strict_server.url.replace("http", "ws") + "/act/stream"
+    with pytest.raises((ConnectionClosed, Exception)):
+        with connect(url) as ws:
+            ws.send(json.dumps({"obs": OBS, "z": Z}))
+            ws.recv()
+    with connect(url, additional_headers={"X-API-Key": "test-key-0123456789"}) as ws:
+        ws.send(json.dumps({"obs": OBS, "z": Z}))
+        assert len(json.loads(ws.recv())["action"]) == 21
+
+
+def test_oversized_bodies_are_413(strict_client):
+    big = {"samples": {"next_obs": [[0.5] * 67] * 2000, "reward": [1.0] * 2000}}
+    answer = strict_client.post("/infer/reward", json=big)
+    assert answer.status_code == 413, answer.text
+    packed = strict_client.post("/infer/reward", content=codec.packb({"samples": {
+        "next_obs": np.zeros((2000, 67), np.float32), "reward": np.ones(2000, np.float32)}}),
+        headers={"content-type": codec.MSGPACK})
+    assert packed.status_code == 413

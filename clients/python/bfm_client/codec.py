@@ -65,3 +65,8 @@ def to_jsonable(obj: Any) -> Any:
     if isinstance(obj, (list, tuple)):
         return [to_jsonable(v) for v in obj]
     return obj
+
+
+def stream_unpacker() -> msgpack.Unpacker:
+    """An incremental decoder of concatenated `packb` messages (a msgpack rollout stream): feed, then iterate."""
+    return msgpack.Unpacker(object_hook=_decode_hook, raw=False, strict_map_key=True)

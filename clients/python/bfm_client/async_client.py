@@ -1,0 +1,68 @@
+"""`AsyncClient`: the asyncio SDK over httpx; the same methods as `Client`, awaited (`rollout` is an async iterator)."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+from collections.abc import AsyncIterator
+from typing import Any
+
+import httpx
+
+from bfm_client import protocol
+from bfm_client.base import Methods
+from bfm_client.protocol import Call, StreamDecoder
+from bfm_client.stream import AsyncActStream
+
+
+class AsyncClient(Methods):
+    """`async with AsyncClient(base_url, api_key=None, timeout=30.0) as client: z = (await client.infer_goal("t_pose")).z`"""
+
+    def __init__(self, base_url: str | None = None, api_key: str | None = None, timeout: float = 30.0,
+                 retries: int = 3, wire: str = "auto", transport: httpx.AsyncBaseTransport | None = None) -> None:
+        super().__init__(base_url, api_key, timeout, retries, wire)
+        self._http = httpx.AsyncClient(base_url=self.base_url, headers=self.headers, transport=transport)
+
+    async def _send(self, call: Call, stream: bool = False) -> httpx.Response:
+        request = self._http.build_request(**protocol.request_parts(call, self.wire, self.timeout))
+        for attempt in itertools.count():
+            try:
+                return await self._http.send(request, stream=stream)
+            except httpx.HTTPError as error:
+                if not protocol.should_retry(error, call, attempt, self.retries):
+                    raise protocol.transport_error(error) from error
+            await asyncio.sleep(protocol.backoff(attempt))
+        raise AssertionError("unreachable")
+
+    async def _call(self, call: Call) -> Any:
+        response = await self._send(call)
+        return protocol.result(call, response.status_code, response.content, response.headers)
+
+    async def _stream(self, call: Call) -> AsyncIterator[Any]:
+        response = await self._send(call, stream=True)
+        try:
+            if response.status_code != 200:
+                raise protocol.server_error(response.status_code, await response.aread(), response.headers)
+            decoder = StreamDecoder(response.headers.get("content-type"), call.parse)
+            try:
+                async for chunk in response.aiter_bytes():
+                    for item in decoder.feed(chunk):
+                        yield item
+            except httpx.HTTPError as error:  # mid-stream: never resent
+                raise protocol.transport_error(error) from error
+            for item in decoder.feed(b"", final=True):
+                yield item
+        finally:
+            await response.aclose()
+
+    def _ws(self, url: str, z: Any, mean: bool) -> AsyncActStream:
+        return AsyncActStream(url, self.headers, self.timeout, self.retries, self.wire, z, mean)
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def __aenter__(self) -> AsyncClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()

@@ -1,0 +1,103 @@
+"""One `Call` per endpoint: the request bodies the server's schemas expect, and the typed results."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from bfm_client.protocol import Call
+from bfm_client.results import Frame, ModelInfo, Summary, ZResult, f32
+from bfm_client.rewards import Reward, as_spec
+
+ArrayLike = Any  # anything np.asarray takes
+ROLLOUT_READ_TIMEOUT = 600.0  # a recording answers only once the whole rollout is simulated
+
+
+def _array(value: ArrayLike | None) -> np.ndarray | None:
+    return None if value is None else np.ascontiguousarray(value, dtype=np.float32)
+
+
+def _body(**fields: Any) -> dict[str, Any]:
+    return {k: v for k, v in fields.items() if v is not None}
+
+
+def health() -> Call:
+    return Call("GET", "/healthz", parse=lambda p: p["status"])
+
+
+def ready() -> Call:
+    return Call("GET", "/readyz", answers=(200, 503), parse=lambda p: p.get("status") == "ready")
+
+
+def model_info() -> Call:
+    return Call("GET", "/model", parse=ModelInfo.parse)
+
+
+def infer_reward(samples=None, reward=None, weighted=False, method=None, ridge=None, num_samples=None, seed=None) -> Call:
+    if samples is not None:
+        next_obs, rewards = samples
+        samples = {"next_obs": _array(next_obs), "reward": _array(rewards)}
+    body = _body(samples=samples, reward=None if reward is None else as_spec(reward), method=method, ridge=ridge,
+                 num_samples=num_samples, seed=seed, weighted=weighted or None)
+    return Call("POST", "/infer/reward", body, parse=ZResult.parse)
+
+
+def goal_body(pose=None, qpos=None, qvel=None, obs=None) -> dict[str, Any]:
+    return _body(pose=pose, qpos=_array(qpos), qvel=_array(qvel), obs=_array(obs))
+
+
+def infer_goal(pose=None, qpos=None, qvel=None, obs=None) -> Call:
+    return Call("POST", "/infer/goal", goal_body(pose, qpos, qvel, obs), parse=ZResult.parse)
+
+
+def tracking_body(clip=None, qpos=None, fps=None, obs=None) -> dict[str, Any]:
+    return _body(clip=clip, qpos=_array(qpos), fps=fps, obs=_array(obs))
+
+
+def infer_tracking(clip=None, qpos=None, fps=None, obs=None) -> Call:
+    return Call("POST", "/infer/tracking", tracking_body(clip, qpos, fps, obs), parse=ZResult.parse)
+
+
+def act(obs: ArrayLike, z: ArrayLike, mean: bool = True) -> Call:
+    body = {"obs": _array(obs), "z": _array(z), **({} if mean else {"mean": False})}
+    return Call("POST", "/act", body, parse=lambda p: f32(p["action"]))
+
+
+def value(obs: ArrayLike, action: ArrayLike, z_policy: ArrayLike, z_reward: ArrayLike) -> Call:
+    body = {"obs": _array(obs), "action": _array(action), "z_policy": _array(z_policy), "z_reward": _array(z_reward)}
+    return Call("POST", "/value", body, parse=lambda p: p["q"] if isinstance(p["q"], float) else np.asarray(p["q"], np.float32))
+
+
+def _task(value: Any, key: str) -> dict[str, Any] | None:
+    # A bare name is the common case: goal="t_pose", tracking="squat".
+    if value is None or isinstance(value, dict):
+        return None if value is None else {k: (_array(v) if isinstance(v, (list, np.ndarray)) else v) for k, v in value.items()}
+    if isinstance(value, str):
+        return {key: value}
+    raise TypeError(f"expected a name or a dict, got {type(value).__name__}")
+
+
+def rollout_body(z=None, reward: Reward | str | dict | None = None, goal=None, tracking=None, *, method=None,
+                 weighted=False, score=None, steps=None, seed=None, init="default", mean=True, fmt="jsonl") -> dict:
+    init = init if isinstance(init, str) else _task(init, "pose")
+    return _body(z=_array(z), reward=None if reward is None else as_spec(reward), goal=_task(goal, "pose"),
+                 tracking=_task(tracking, "clip"), method=method, weighted=weighted or None,
+                 score=None if score is None else as_spec(score), steps=steps, seed=seed,
+                 init=None if init == "default" else init, mean=None if mean else False,
+                 format=None if fmt == "jsonl" else fmt)
+
+
+def rollout(**options: Any) -> Call:
+    # Not idempotent: a resend would run (and bill) a second simulation; only connect failures are retried.
+    return Call("POST", "/rollout", rollout_body(**options), idempotent=False, parse=rollout_item,
+                read_timeout=ROLLOUT_READ_TIMEOUT)
+
+
+def record(**options: Any) -> Call:
+    return Call("POST", "/rollout", rollout_body(**options, fmt="rrd"), idempotent=False, raw=True, parse=bytes,
+                read_timeout=ROLLOUT_READ_TIMEOUT)
+
+
+def rollout_item(payload: dict[str, Any]) -> Frame | Summary:
+    return Summary.parse(payload) if payload.get("type") == "summary" else Frame.parse(payload)

@@ -1,0 +1,70 @@
+"""`Client`: the synchronous SDK over httpx (see `base.Methods` for the endpoint methods)."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import httpx
+
+from bfm_client import protocol
+from bfm_client.base import Methods
+from bfm_client.protocol import Call, StreamDecoder
+from bfm_client.stream import ActStream
+
+
+class Client(Methods):
+    """`Client(base_url="http://127.0.0.1:8000", api_key=None, timeout=30.0, retries=3, wire="auto")`.
+
+    `wire`: "auto" sends JSON, or msgpack once a body holds 256 numbers or more; "json" or "msgpack" force one.
+    Use it as a context manager (or call `close()`) to release the connection pool.
+    """
+
+    def __init__(self, base_url: str | None = None, api_key: str | None = None, timeout: float = 30.0,
+                 retries: int = 3, wire: str = "auto", transport: httpx.BaseTransport | None = None) -> None:
+        super().__init__(base_url, api_key, timeout, retries, wire)
+        self._http = httpx.Client(base_url=self.base_url, headers=self.headers, transport=transport)
+
+    def _send(self, call: Call, stream: bool = False) -> httpx.Response:
+        request = self._http.build_request(**protocol.request_parts(call, self.wire, self.timeout))
+        for attempt in itertools.count():
+            try:
+                return self._http.send(request, stream=stream)
+            except httpx.HTTPError as error:
+                if not protocol.should_retry(error, call, attempt, self.retries):
+                    raise protocol.transport_error(error) from error
+            time.sleep(protocol.backoff(attempt))
+        raise AssertionError("unreachable")
+
+    def _call(self, call: Call) -> Any:
+        response = self._send(call)
+        return protocol.result(call, response.status_code, response.content, response.headers)
+
+    def _stream(self, call: Call) -> Iterator[Any]:
+        response = self._send(call, stream=True)
+        try:
+            if response.status_code != 200:
+                raise protocol.server_error(response.status_code, response.read(), response.headers)
+            decoder = StreamDecoder(response.headers.get("content-type"), call.parse)
+            try:
+                for chunk in response.iter_bytes():
+                    yield from decoder.feed(chunk)
+            except httpx.HTTPError as error:  # mid-stream: never resent, the rollout has run in part
+                raise protocol.transport_error(error) from error
+            yield from decoder.feed(b"", final=True)
+        finally:
+            response.close()
+
+    def _ws(self, url: str, z: Any, mean: bool) -> ActStream:
+        return ActStream(url, self.headers, self.timeout, self.retries, self.wire, z, mean)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

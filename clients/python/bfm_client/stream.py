@@ -1,0 +1,135 @@
+"""WS /act/stream: closed-loop control, one observation in and one action out per message, sync and async."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from typing import Any
+
+import numpy as np
+from websockets.asyncio.client import connect as async_connect
+from websockets.exceptions import ConnectionClosed, InvalidStatus, WebSocketException
+from websockets.sync.client import connect as sync_connect
+
+from bfm_client import codec
+from bfm_client.errors import BFMError, ConnectionFailed, ProtocolError, ServerError, Timeout
+from bfm_client.protocol import backoff, encode_body, use_msgpack
+from bfm_client.results import f32
+
+PATH = "/act/stream"
+MAX_MESSAGE_BYTES = 64 * 2**20
+
+
+def ws_url(base_url: str) -> str:
+    return base_url.rstrip("/").replace("https://", "wss://", 1).replace("http://", "ws://", 1) + PATH
+
+
+def encode_frame(obs: Any, z: Any, mean: bool | None, wire: str) -> str | bytes:
+    frame: dict[str, Any] = {"obs": np.ascontiguousarray(obs, dtype=np.float32)}
+    if z is not None:
+        frame["z"] = np.ascontiguousarray(z, dtype=np.float32)
+    if mean is not None:
+        frame["mean"] = mean
+    content, _ = encode_body(frame, use_msgpack(frame, wire))
+    return content if use_msgpack(frame, wire) else content.decode()  # the server answers in kind
+
+
+def decode_reply(message: str | bytes) -> np.ndarray:
+    try:
+        reply = codec.unpackb(message) if isinstance(message, bytes) else json.loads(message)
+    except ValueError as error:
+        raise ProtocolError(f"cannot decode a stream reply: {error}") from error
+    if "error" in reply:
+        # The stream goes on after a bad frame; the message is what POST /act would answer with a 422.
+        raise ServerError(422, str(reply["error"]))
+    return f32(reply["action"])
+
+
+def ws_error(error: Exception) -> BFMError:
+    if isinstance(error, InvalidStatus):
+        response = error.response
+        return ServerError(response.status_code, response.body.decode("utf-8", "replace").strip() or response.reason_phrase)
+    if isinstance(error, ConnectionClosed):
+        reason = error.rcvd.reason if error.rcvd else "no close frame"
+        return ConnectionFailed(f"the stream closed: {reason}")
+    if isinstance(error, TimeoutError):
+        return Timeout(f"the stream did not answer in time: {error!r}")
+    return ConnectionFailed(f"cannot open or use the stream: {error}")
+
+
+_FAILURES = (OSError, TimeoutError, WebSocketException)
+
+
+class _Stream:
+    def __init__(self, url: str, headers: dict[str, str], timeout: float, retries: int, wire: str, z: Any, mean: bool):
+        self.url, self.headers, self.timeout, self.retries, self.wire = url, headers, timeout, retries, wire
+        self._z, self._mean = z, (None if mean else False)  # sent once, with the first frame
+        self.step = 0  # actions received so far
+
+    def _frame(self, obs: Any, z: Any, mean: bool | None) -> str | bytes:
+        z = self._z if z is None else z
+        mean = self._mean if mean is None else mean
+        self._z = self._mean = None
+        return encode_frame(obs, z, mean, self.wire)
+
+    def _retry(self, error: Exception, attempt: int) -> bool:
+        # Opening the connection is safe to retry (nothing was acted yet) unless the server refused it.
+        return attempt < self.retries and isinstance(error, OSError)
+
+
+class ActStream(_Stream):
+    """`with client.act_stream(z) as stream: action = stream.send(obs)`; z and mean persist between frames."""
+
+    def __enter__(self) -> ActStream:
+        for attempt in range(self.retries + 1):
+            try:
+                self._ws = sync_connect(self.url, additional_headers=self.headers, open_timeout=self.timeout,
+                                        max_size=MAX_MESSAGE_BYTES)
+                return self
+            except _FAILURES as error:
+                if not self._retry(error, attempt):
+                    raise ws_error(error) from error
+                time.sleep(backoff(attempt))
+        raise AssertionError("unreachable")
+
+    def send(self, obs: Any, z: Any = None, mean: bool | None = None) -> np.ndarray:
+        """The action for `obs` (a new `z` or `mean` switches the behaviour from this frame on)."""
+        try:
+            self._ws.send(self._frame(obs, z, mean))
+            action = decode_reply(self._ws.recv(timeout=self.timeout))
+        except _FAILURES as error:
+            raise ws_error(error) from error
+        self.step += 1
+        return action
+
+    def __exit__(self, *exc: object) -> None:
+        self._ws.close()
+
+
+class AsyncActStream(_Stream):
+    """`async with client.act_stream(z) as stream: action = await stream.send(obs)`."""
+
+    async def __aenter__(self) -> AsyncActStream:
+        for attempt in range(self.retries + 1):
+            try:
+                self._ws = await async_connect(self.url, additional_headers=self.headers, open_timeout=self.timeout,
+                                               max_size=MAX_MESSAGE_BYTES)
+                return self
+            except _FAILURES as error:
+                if not self._retry(error, attempt):
+                    raise ws_error(error) from error
+                await asyncio.sleep(backoff(attempt))
+        raise AssertionError("unreachable")
+
+    async def send(self, obs: Any, z: Any = None, mean: bool | None = None) -> np.ndarray:
+        try:
+            await self._ws.send(self._frame(obs, z, mean))
+            action = decode_reply(await asyncio.wait_for(self._ws.recv(), self.timeout))
+        except _FAILURES as error:
+            raise ws_error(error) from error
+        self.step += 1
+        return action
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self._ws.close()

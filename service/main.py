@@ -47,7 +47,7 @@ def create_app(settings: Settings | None = None, preloaded: ServiceState | None 
         )
         state.batcher.start()
         state.recorder = Recorder(state.backend.model, state.backend.control_dt)
-        state.rollouts = RolloutPool(settings.rollout_workers, state.backend.spec(), metrics)
+        state.rollouts = RolloutPool(settings.rollout_workers, state.backend.spec(), metrics, settings.retry_after_s)
         app.state.service = state
         try:
             yield

@@ -1,0 +1,123 @@
+"""Every method of the synchronous `Client` against a real server, in JSON and msgpack."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bfm_client import Client, Frame, ModelInfo, R, Summary, ZResult
+
+RNG = np.random.default_rng(0)
+
+
+@pytest.fixture(scope="module", params=["json", "msgpack"])
+def client(request, server):
+    with Client(server.url, wire=request.param) as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def info(server) -> ModelInfo:
+    with Client(server.url) as client:
+        return client.model_info()
+
+
+def test_health_and_readiness(client):
+    assert client.health() == "ok"
+    assert client.ready() is True
+
+
+def test_model_info(client, info):
+    assert client.model_info() == info
+    assert (info.obs_dim, info.action_dim, info.z_dim) == (67, 21, 16)
+    assert "walk" in info.rewards and "t_pose" in info.poses and info.clips
+    assert info.inference_buffer_size > 0
+
+
+def test_infer_reward_from_samples_and_from_a_spec(client, info):
+    next_obs = RNG.standard_normal((300, info.obs_dim)).astype(np.float32)
+    reward = RNG.uniform(size=300).astype(np.float32)
+    result = client.infer_reward((next_obs, reward), weighted=True)
+    assert isinstance(result, ZResult) and result.z.shape == (info.z_dim,) and result.z.dtype == np.float32
+    assert result.method == "weighted" and result.num_samples == 300 and result.source == "samples"
+    by_name = client.infer_reward(reward="walk", num_samples=100, seed=1)
+    assert by_name.source == "buffer" and by_name.num_samples == 100
+    assert np.array_equal(client.infer_reward(reward=R.walk(), num_samples=100, seed=1).z, by_name.z)
+
+
+def test_infer_goal_every_form(client, info):
+    by_pose = client.infer_goal("t_pose")
+    assert by_pose.z.shape == (info.z_dim,)
+    obs = RNG.standard_normal(info.obs_dim).astype(np.float32)
+    assert client.infer_goal(obs=obs).z.shape == (info.z_dim,)
+    assert client.infer_goal(obs=np.stack([obs, obs])).z.shape == (2, info.z_dim)
+    qpos = np.zeros(28, np.float32)
+    qpos[2], qpos[3] = 1.3, 1.0
+    assert client.infer_goal(qpos=qpos).z.shape == (info.z_dim,)
+
+
+def test_infer_tracking_clip_and_observations(client, info):
+    clip = client.infer_tracking(info.clips[0])
+    assert clip.z.ndim == 2 and clip.z.shape[0] == clip.steps and clip.control_dt == pytest.approx(info.control_dt)
+    obs = RNG.standard_normal((20, info.obs_dim)).astype(np.float32)
+    assert client.infer_tracking(obs=obs).z.shape == (20, info.z_dim)
+
+
+def test_act_and_value_match_the_model_in_process(client, info, server):
+    import torch
+
+    import model
+
+    bfm = model.load(server.checkpoint)
+    obs = RNG.standard_normal((5, info.obs_dim)).astype(np.float32)
+    z = client.infer_goal("t_pose").z
+    action = client.act(obs, z)
+    assert action.dtype == np.float32 and action.shape == (5, info.action_dim)
+    expected = bfm.act(torch.from_numpy(obs), torch.from_numpy(np.tile(z, (5, 1)))).numpy()
+    np.testing.assert_array_equal(action, expected)  # float32 in and out, exactly, over either wire
+    single = client.act(obs[0], z)
+    np.testing.assert_array_equal(single, bfm.act(torch.from_numpy(obs[:1]), torch.from_numpy(z[None])).numpy()[0])
+    q = client.value(obs[0], action[0], z, z)
+    assert isinstance(q, float)
+    q_batch = client.value(obs, action, np.tile(z, (5, 1)), z[None].repeat(5, 0))
+    assert q_batch.shape == (5,) and q_batch.dtype == np.float32 and q_batch[0] == pytest.approx(q, rel=1e-5)
+
+
+def test_act_stream_keeps_z_and_equals_act(client, info):
+    z = client.infer_goal("t_pose").z
+    obs = RNG.standard_normal((3, info.obs_dim)).astype(np.float32)
+    with client.act_stream(z) as stream:
+        actions = [stream.send(o) for o in obs]
+        other = stream.send(obs[0], z=-z)
+    assert stream.step == 4
+    np.testing.assert_array_equal(np.stack(actions), np.stack([client.act(o, z) for o in obs]))
+    np.testing.assert_array_equal(other, client.act(obs[0], -z))
+
+
+def test_rollout_frames_then_summary(client, info):
+    items = list(client.rollout(reward=R.move(speed=1.0), steps=5, seed=0))
+    frames, summary = items[:-1], items[-1]
+    assert all(isinstance(f, Frame) for f in frames) and isinstance(summary, Summary)
+    assert [f.step for f in frames] == list(range(5)) and summary.steps == 5 and summary.status == "done"
+    assert frames[0].qpos.shape == (28,) and frames[0].action.shape == (info.action_dim,)
+    assert summary.total_reward == pytest.approx(sum(f.reward for f in frames))
+    goal = list(client.rollout(goal="t_pose", steps=3, init="random", seed=2))
+    assert len(goal) == 4 and goal[-1].status == "done"
+
+
+def test_rollout_with_a_given_z_is_deterministic(client, info):
+    z = client.infer_goal("t_pose").z
+    first = [f.qpos for f in client.rollout(z, steps=4, seed=0) if isinstance(f, Frame)]
+    second = [f.qpos for f in client.rollout(z, steps=4, seed=0) if isinstance(f, Frame)]
+    np.testing.assert_array_equal(np.stack(first), np.stack(second))
+
+
+def test_record_writes_a_valid_rrd(server, tmp_path):
+    with Client(server.url) as client:
+        path = client.record(tmp_path / "sub" / "walk.rrd", reward="walk", steps=10, seed=0)
+    assert path.stat().st_size > 0
+    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr

@@ -56,7 +56,7 @@ class EvalConfig:
     tracking_random_z: int = 8  # random latents per seed for the tracking baseline
     qpos_noise: float = 0.02  # rad, std of the joint-angle noise of standing (and tracking) starts
     qvel_noise: float = 0.05  # std of the velocity noise of those starts
-    batch_size: int = 64  # environments stepped together (more only adds copies: the per-env step dominates)
+    batch_size: int = 32  # environments stepped together; each copy holds ~35 MB and the per-env step dominates
     torch_threads: int = 1  # for the actor calls, restored after (0: leave as is); small batches gain nothing from more
     write: bool = True  # write eval.json and eval.md into the checkpoint folder
 
@@ -95,8 +95,8 @@ class Engine:
 
     def __init__(self, bfm: model.BFM, backend: dict[str, Any], batch_size: int):
         self.bfm, self.batch_size = bfm, batch_size
-        self.pool = _env_pool(json.dumps(backend, sort_keys=True))
-        self.env = self.pool[0]
+        self.env = _backend(json.dumps(backend, sort_keys=True))
+        self.pool = [self.env]
 
     def _envs(self, n: int) -> list:
         while len(self.pool) < n:
@@ -153,9 +153,10 @@ class Engine:
 
 
 @functools.cache
-def _env_pool(backend: str) -> list:
-    """Environments of one backend, kept between calls: the trainer evaluates every few minutes."""
-    return [sim.make_backend(json.loads(backend))]
+def _backend(spec: str):
+    """One environment per backend, kept between calls (the trainer evaluates every few minutes); its copies
+    are not kept: at ~35 MB each they would stay resident in the trainer."""
+    return sim.make_backend(json.loads(spec))
 
 
 # ---- statistics -----------------------------------------------------------------------------------------------
@@ -411,6 +412,7 @@ def evaluate(checkpoint_path: str | Path, config: EvalConfig | dict | None = Non
         results = _evaluate(folder, bfm, engine, config)
     finally:
         torch.set_num_threads(threads)
+    results["summary"] = summarize(results)
     results["seconds"] = round(time.perf_counter() - started, 1)
     if config.write:
         (folder / "eval.json").write_text(json.dumps(results, indent=1))
@@ -431,6 +433,33 @@ def _evaluate(folder: Path, bfm: model.BFM, engine: Engine, config: EvalConfig) 
                        for name in config.start_sets},
         "tracking": evaluate_tracking(engine, config),
     }
+
+
+def summarize(results: dict[str, Any]) -> dict[str, float]:
+    """A few scalars per start set and method, for a training log: mean return over rewards as a fraction of
+    the episode, `stand`, its upright fraction, the mean final joint RMS over goals, the rewards where each
+    zero-shot variant beats every baseline but the oracle; and mean tracking errors over references."""
+    out: dict[str, float] = {}
+    steps = results["protocol"]["episode_length"]
+    for name, section in results["start_sets"].items():
+        rewards = section["reward"]
+        for method in next(iter(rewards.values()), {}):
+            out[f"{name}/reward/{method}"] = float(np.mean([r[method]["mean"] for r in rewards.values()]) / steps)
+            if "stand" in rewards:
+                out[f"{name}/stand/{method}"] = rewards["stand"][method]["mean"]
+                out[f"{name}/upright/{method}"] = section["stand_upright"][method]["mean"]
+        for variant in ZERO_SHOT:
+            out[f"{name}/wins/{variant}"] = sum(
+                r[variant]["mean"] > max(r[b]["mean"] for b in ("random_actions", "zero_action", RANDOM_Z))
+                for r in rewards.values() if variant in r)
+        for method in next(iter(section["goal"].values()), {}).get("joint_end", {}):
+            out[f"{name}/goal_joint_end/{method}"] = float(np.mean([g["joint_end"][method]["mean"]
+                                                                    for g in section["goal"].values()]))
+    for metric in ("joint", "height"):
+        for method in next(iter(results["tracking"].values()), {}).get(metric, {}):
+            out[f"tracking_{metric}/{method}"] = float(np.mean([r[metric][method]["mean"]
+                                                                for r in results["tracking"].values()]))
+    return out
 
 
 # ---- the report ------------------------------------------------------------------------------------------------
@@ -461,6 +490,7 @@ def _pool_rows(rows: dict[str, dict], prefix: str, label: str) -> dict[str, dict
 
 def markdown(results: dict[str, Any]) -> str:
     p = results["protocol"]
+    summary = results.get("summary") or summarize(results)
     steps, dt = p["episode_length"], p["control_dt"]
     lines = [
         f"# Evaluation of `{results['checkpoint']}`", "",
@@ -476,6 +506,11 @@ def markdown(results: dict[str, Any]) -> str:
     for name, section in results["start_sets"].items():
         lines += [f"## Zero-shot rewards, {name} starts (return over {steps} steps, max {steps})", ""]
         lines += _table(section["reward"], 1)
+        wins = [f"{v} on {summary[f'{name}/wins/{v}']} of {len(section['reward'])}" for v in ZERO_SHOT
+                if f"{name}/wins/{v}" in summary]
+        if p["has_buffer"]:
+            lines += ["Rewards where zero-shot beats random actions, zero action and random z (mean): "
+                      + ", ".join(wins) + ".", ""]
         if "stand_upright" in section:
             lines += [f"Fraction of steps with the head above {UPRIGHT_HEAD_HEIGHT} m, `stand`:", ""]
             lines += _table({"stand": section["stand_upright"]}, 2)
@@ -483,6 +518,9 @@ def markdown(results: dict[str, Any]) -> str:
                               "episode (rad)"), ("height_end", "final root-height error (m)")):
             rows = {goal: cells[metric] for goal, cells in section["goal"].items()}
             lines += [f"## Goal reaching, {name} starts: {title}", ""]
+            if metric == "joint_end":
+                lines += ["Joint angles (qpos[7:]) ignore the root's orientation: the root-height table tells "
+                          "lying from standing. Best-over-episode values are minima over the steps.", ""]
             lines += _table(_pool_rows(rows, "buffer_", "buffer states ({n}, pooled)"), 3)
         lines += [f"Simulation failures (episodes stopped early): {section['failed_episodes']}", ""]
     for metric, title in (("joint", "mean per-frame joint-angle RMS (rad)"), ("height", "mean per-frame root-height error (m)")):

@@ -53,6 +53,9 @@ def test_writes_json_and_markdown(checkpoint, results):
     md = (checkpoint / "eval.md").read_text()
     assert "Zero-shot rewards, standing starts" in md and "Goal reaching, fallen starts" in md and "Tracking" in md
     assert "±" in md and f"{STEPS} steps" in md
+    summary = on_disk["summary"]  # flat scalars for the trainer's log
+    assert all(isinstance(v, (int, float)) and np.isfinite(v) for v in summary.values())
+    assert 0 <= summary["standing/reward/zero_shot"] <= 1 and "tracking_joint/zero_shot" in summary
 
 
 def test_every_library_reward_against_every_baseline(results):

@@ -1,0 +1,155 @@
+"""What each `bfm` command does (the parser is in `cli.py`)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bfm_client import progress
+from bfm_client.client import Client
+from bfm_client.results import Frame
+from bfm_client.rewards import combine, term
+
+
+def serve(argv: list[str], examples: str) -> int:
+    """`python -m service ARGS` in this interpreter: the server comes with the repository, not with the client."""
+    spec = importlib.util.find_spec("service")
+    if spec is None or not any((Path(p) / "__main__.py").exists() for p in spec.submodule_search_locations or []):
+        print("bfm serve: the server is not installed in this Python environment (no `service` package).\n"
+              "Install the repository that holds it (`pip install -e .` or `make setup` in its root), or run this\n"
+              "client against a server elsewhere with --url / $BFM_URL.", file=sys.stderr)
+        return 2
+    if {"-h", "--help"} & set(argv):
+        print(f"usage: bfm serve [server flags]\n\nstart the server: runs `{sys.executable} -m service` with these flags.\n\n"
+              f"examples:\n  {examples.replace(chr(10), chr(10) + '  ')}\n\nserver flags:", flush=True)
+    os.execv(sys.executable, [sys.executable, "-m", "service", *argv])  # the server replaces this process
+    return 0  # not reached
+
+
+def _value(text: str) -> Any:
+    if text.lower() == "none":
+        return None
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _term(text: str):
+    name, _, params = text.partition(":")
+    pairs = [p.split("=", 1) for p in params.split(",") if p]
+    if any(len(p) != 2 for p in pairs):
+        raise SystemExit(f"bfm: --reward {text!r}: write NAME or NAME:KEY=VALUE,KEY=VALUE")
+    return term(name, **{k: _value(v) for k, v in pairs})
+
+
+def reward_of(args: argparse.Namespace) -> Any:
+    if args.reward_json:
+        try:
+            return json.loads(args.reward_json)
+        except json.JSONDecodeError as error:
+            raise SystemExit(f"bfm: --reward-json is not JSON: {error}") from None
+    if not args.reward:
+        return None
+    terms = [_term(t) for t in args.reward]
+    return terms[0] if len(terms) == 1 else combine(args.combine, *terms)
+
+
+def _client(args: argparse.Namespace) -> Client:
+    return Client(args.url, api_key=args.api_key, timeout=args.timeout)
+
+
+def _print_z(result: Any, out: str | None) -> None:
+    if out:
+        np.save(out, result.z)
+        print(f"saved z {list(result.z.shape)} to {out}", file=sys.stderr)
+        return
+    fields = {k: v for k, v in vars(result).items() if v is not None and k != "z"}
+    print(json.dumps({"z": result.z.tolist(), **fields}))
+
+
+def info(client: Client, args: argparse.Namespace) -> int:
+    model = client.model_info()
+    if args.json:
+        print(json.dumps(vars(model), indent=2))
+        return 0
+    rewards = [f"{n}({', '.join(f'{k}={v}' for k, v in model.reward_details.get(n, {}).get('params', {}).items())})"
+               for n in model.rewards]
+    rows = {
+        "server": client.base_url,
+        "model": f"obs {model.obs_dim}, action {model.action_dim}, z {model.z_dim}, control dt {model.control_dt} s",
+        "checkpoint": f"{model.checkpoint.get('name')} (sha256 {str(model.checkpoint.get('sha256'))[:12]})",
+        "backend": json.dumps(model.backend),
+        "buffer": f"{model.inference_buffer_size} states for reward inference",
+        "rewards": ", ".join(rewards), "poses": ", ".join(model.poses), "clips": ", ".join(model.clips),
+        "limits": ", ".join(f"{k}={v}" for k, v in model.limits.items()),
+    }
+    for key, text in rows.items():
+        print(f"{key:<11} {text}")
+    return 0
+
+
+def infer(client: Client, args: argparse.Namespace) -> int:
+    if args.kind == "reward":
+        samples = None
+        if args.samples:
+            data = np.load(args.samples)
+            samples = (data["next_obs"], data["reward"])
+        result = client.infer_reward(samples, reward=reward_of(args), weighted=args.weighted,
+                                     num_samples=args.num_samples, seed=args.seed)
+    elif args.kind == "goal":
+        result = client.infer_goal(args.pose, qpos=args.qpos and np.load(args.qpos), obs=args.obs and np.load(args.obs))
+    else:
+        result = client.infer_tracking(args.clip)
+    _print_z(result, args.out)
+    return 0
+
+
+def rollout(client: Client, args: argparse.Namespace) -> int:
+    init = args.init if args.init in ("default", "random", "fall") else {"pose": args.init}
+    task = dict(z=args.z and np.load(args.z), reward=reward_of(args), goal=args.goal, tracking=args.clip,
+                steps=args.steps, seed=args.seed, init=init, score=args.score, weighted=args.weighted)
+    if args.rrd:
+        # The server answers a recording in one piece once simulated: all a bar could show is the wait.
+        with ThreadPoolExecutor(1) as pool:
+            future = pool.submit(client.record, args.rrd, **task)
+            path = progress.wait(future, f"simulating and recording on {client.base_url}", disable=args.quiet)
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB); open it with: rerun {path}", file=sys.stderr)
+    if args.jsonl or not args.rrd:
+        bar = progress.bar(args.steps, "rollout", disable=args.quiet)
+        out = open(args.jsonl, "w") if args.jsonl else None
+        try:
+            for item in client.rollout(**task):
+                if out:
+                    out.write(json.dumps(item.to_json()) + "\n")
+                if isinstance(item, Frame):
+                    bar.update(1)
+                else:
+                    summary = item
+        finally:
+            bar.close()
+            if out:
+                out.close()
+        print(json.dumps(summary.to_json()))
+        if args.jsonl:
+            print(f"wrote {args.jsonl}", file=sys.stderr)
+        return 0 if summary.status == "done" else 1
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from bfm_client import bench
+
+    handlers = {"info": info, "infer": infer, "rollout": rollout, "bench": bench.run}
+    with _client(args) as client:
+        return handlers[args.command](client, args)

@@ -1,0 +1,77 @@
+"""`bfm` in-process: help with examples everywhere, the env/flag options, the outputs, exit codes and messages."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bfm_client import cli, commands
+
+COMMANDS = [["serve"], ["info"], ["infer"], ["infer", "reward"], ["infer", "goal"], ["infer", "tracking"],
+            ["rollout"], ["bench"]]
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=" ".join)
+def test_every_command_has_help_with_examples(command, capsys, monkeypatch):
+    monkeypatch.setattr(commands.os, "execv", lambda *a: (_ for _ in ()).throw(SystemExit(0)))
+    with pytest.raises(SystemExit) as done:
+        cli.main([*command, "--help"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out and f"bfm {command[-1] if command[0] != 'infer' else 'infer'}" in out
+
+
+def test_serve_without_the_server_package_says_so(capsys, monkeypatch):
+    monkeypatch.setattr(commands.importlib.util, "find_spec", lambda name: None)
+    assert cli.main(["serve", "--port", "1234"]) == 2
+    assert "server is not installed" in capsys.readouterr().err
+
+
+def test_serve_passes_its_flags_through(monkeypatch):
+    seen = []
+    monkeypatch.setattr(commands.os, "execv", lambda exe, argv: seen.append(argv))
+    cli.main(["serve", "--checkpoint", "x", "--port", "1"])
+    assert seen[0][1:] == ["-m", "service", "--checkpoint", "x", "--port", "1"]
+
+
+def test_url_and_api_key_come_from_the_environment(monkeypatch):
+    monkeypatch.setenv("BFM_URL", "http://example:1")
+    monkeypatch.setenv("BFM_API_KEY", "k")
+    args = cli.build_parser().parse_args(["info"])
+    assert (args.url, args.api_key) == ("http://example:1", "k")
+    assert cli.build_parser().parse_args(["info", "--url", "http://other:2"]).url == "http://other:2"
+
+
+def test_reward_options_build_specs():
+    args = cli.build_parser().parse_args(["infer", "reward", "--reward", "move:speed=2,angle=-90",
+                                          "--reward", "raise_arms:left=high", "--combine", "geometric"])
+    assert commands.reward_of(args).spec() == {"combine": "geometric", "terms": [
+        {"name": "move", "params": {"speed": 2, "angle": -90}}, {"name": "raise_arms", "params": {"left": "high"}}]}
+    args = cli.build_parser().parse_args(["infer", "reward", "--reward-json", '{"name": "walk"}'])
+    assert commands.reward_of(args) == {"name": "walk"}
+
+
+def test_info_infer_rollout_and_errors(server, capsys, tmp_path):
+    url = ["--url", server.url]
+    assert cli.main(["info", *url, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["z_dim"] == 16
+    assert cli.main(["infer", "goal", "--pose", "t_pose", *url]) == 0
+    assert len(json.loads(capsys.readouterr().out)["z"]) == 16
+    samples = tmp_path / "samples.npz"
+    np.savez(samples, next_obs=np.random.default_rng(0).standard_normal((10, 67)), reward=np.ones(10))
+    assert cli.main(["infer", "reward", "--samples", str(samples), "--out", str(tmp_path / "z.npy"), *url]) == 0
+    assert np.load(tmp_path / "z.npy").shape == (16,)
+    jsonl = tmp_path / "f.jsonl"
+    assert cli.main(["rollout", "--z", str(tmp_path / "z.npy"), "--steps", "3", "--jsonl", str(jsonl), *url]) == 0
+    assert [json.loads(line)["type"] for line in jsonl.read_text().splitlines()] == ["frame"] * 3 + ["summary"]
+    capsys.readouterr()
+    assert cli.main(["infer", "tracking", "--clip", "nope", *url]) == 1
+    assert "422: unknown clip 'nope'" in capsys.readouterr().err
+
+
+def test_api_key_flag(locked_server, capsys):
+    url = ["--url", locked_server.url]
+    assert cli.main(["info", *url]) == 1 and "401" in capsys.readouterr().err
+    assert cli.main(["info", *url, "--api-key", locked_server.api_key]) == 0

@@ -1,4 +1,8 @@
-"""Shared dependencies of the routers: the loaded state, the settings, and run-time shape checks."""
+"""Shared dependencies of the routers: the loaded state, the settings, and run-time shape checks.
+
+The dependencies are `async def` on purpose: FastAPI runs plain `def` dependencies on its thread pool, which
+would cost a thread hop per request and grow threads under load.
+"""
 
 from __future__ import annotations
 
@@ -11,14 +15,14 @@ from service.settings import Settings
 from service.state import ServiceState
 
 
-def get_state(connection: HTTPConnection) -> ServiceState:
+async def get_state(connection: HTTPConnection) -> ServiceState:
     state = getattr(connection.app.state, "service", None)
     if state is None:
         raise ServiceError(503, "the model is still loading", headers={"Retry-After": "1"})
     return state
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 

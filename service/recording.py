@@ -90,16 +90,18 @@ class Recorder:
             recording = RecordingStream(
                 APPLICATION_ID, recording_id=f"rollout-{uuid.uuid4().hex[:12]}", make_default=False, make_thread_default=False
             )
+            stream = recording.binary_stream()
             try:
-                stream = recording.binary_stream()
                 rerun_bindings.send_blueprint(self._blueprint_storage(), make_active=True, make_default=True, recording=recording.to_native())
                 self._log_static(recording, trajectory)
                 self._log_series(recording, trajectory, xpos, xquat)
-                return bytes(stream.read(flush=True))
+                data = bytes(stream.read(flush=True))
             finally:
+                # Every reference must be gone before the cleanup, or this stream's threads outlive the call.
                 recording.disconnect()
-                del recording
+                del recording, stream
                 rerun_bindings.flush_and_cleanup_orphaned_recordings()
+        return data
 
     def _blueprint_storage(self):
         if self._blueprint_stream is None:

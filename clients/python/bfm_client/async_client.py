@@ -16,7 +16,7 @@ from bfm_client.stream import AsyncActStream
 
 
 class AsyncClient(Methods):
-    """`async with AsyncClient(base_url, api_key=None, timeout=30.0) as client: z = (await client.infer_goal("t_pose")).z`"""
+    """The asyncio `Client`: `async with AsyncClient(base_url) as client: z = (await client.infer_goal("t_pose")).z`."""
 
     def __init__(self, base_url: str | None = None, api_key: str | None = None, timeout: float = 30.0,
                  retries: int = 3, wire: str = "auto", transport: httpx.AsyncBaseTransport | None = None) -> None:

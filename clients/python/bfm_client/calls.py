@@ -34,7 +34,8 @@ def model_info() -> Call:
     return Call("GET", "/model", parse=ModelInfo.parse)
 
 
-def infer_reward(samples=None, reward=None, weighted=False, method=None, ridge=None, num_samples=None, seed=None) -> Call:
+def infer_reward(samples=None, reward=None, weighted=False, method=None, ridge=None, num_samples=None,
+                 seed=None) -> Call:
     if samples is not None:
         next_obs, rewards = samples
         samples = {"next_obs": _array(next_obs), "reward": _array(rewards)}
@@ -66,13 +67,14 @@ def act(obs: ArrayLike, z: ArrayLike, mean: bool = True) -> Call:
 
 def value(obs: ArrayLike, action: ArrayLike, z_policy: ArrayLike, z_reward: ArrayLike) -> Call:
     body = {"obs": _array(obs), "action": _array(action), "z_policy": _array(z_policy), "z_reward": _array(z_reward)}
-    return Call("POST", "/value", body, parse=lambda p: p["q"] if isinstance(p["q"], float) else np.asarray(p["q"], np.float32))
+    return Call("POST", "/value", body, parse=lambda p: p["q"] if isinstance(p["q"], float) else f32(p["q"]))
 
 
 def _task(value: Any, key: str) -> dict[str, Any] | None:
     # A bare name is the common case: goal="t_pose", tracking="squat".
     if value is None or isinstance(value, dict):
-        return None if value is None else {k: (_array(v) if isinstance(v, (list, np.ndarray)) else v) for k, v in value.items()}
+        return None if value is None else {k: _array(v) if isinstance(v, (list, np.ndarray)) else v
+                                           for k, v in value.items()}
     if isinstance(value, str):
         return {key: value}
     raise TypeError(f"expected a name or a dict, got {type(value).__name__}")

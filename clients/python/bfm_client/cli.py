@@ -12,8 +12,10 @@ from bfm_client.errors import BFMError
 EXAMPLES = {
     "serve": "bfm serve --checkpoint checkpoints/default --port 8000\nBFM_API_KEY=secret bfm serve --host 0.0.0.0",
     "info": "bfm info\nbfm info --json --url http://gpu-box:8000",
-    "reward": "bfm infer reward --reward walk\nbfm infer reward --reward move:speed=2 --reward raise_arms:left=high,right=high --out z.npy\n"
-              "bfm infer reward --reward-json '{\"combine\": \"sum\", \"terms\": [{\"name\": \"stand\"}, {\"weight\": 0.5, \"name\": \"still\"}]}'\n"
+    "reward": "bfm infer reward --reward walk\n"
+              "bfm infer reward --reward move:speed=2 --reward raise_arms:left=high,right=high --out z.npy\n"
+              "bfm infer reward --reward-json '{\"combine\": \"sum\", \"terms\": [{\"name\": \"stand\"}, "
+              "{\"weight\": 0.5, \"name\": \"still\"}]}'\n"
               "bfm infer reward --samples samples.npz --weighted   # arrays next_obs (N, obs_dim), reward (N,)",
     "goal": "bfm infer goal --pose t_pose\nbfm infer goal --qpos pose.npy --out z.npy",
     "tracking": "bfm infer tracking --clip squat --out squat_z.npy",

@@ -28,7 +28,8 @@ def serve(argv: list[str], examples: str) -> int:
               "client against a server elsewhere with --url / $BFM_URL.", file=sys.stderr)
         return 2
     if {"-h", "--help"} & set(argv):
-        print(f"usage: bfm serve [server flags]\n\nstart the server: runs `{sys.executable} -m service` with these flags.\n\n"
+        print(f"usage: bfm serve [server flags]\n\n"
+              f"start the server: runs `{sys.executable} -m service` with these flags.\n\n"
               f"examples:\n  {examples.replace(chr(10), chr(10) + '  ')}\n\nserver flags:", flush=True)
     os.execv(sys.executable, [sys.executable, "-m", "service", *argv])  # the server replaces this process
     return 0  # not reached

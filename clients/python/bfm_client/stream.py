@@ -49,7 +49,8 @@ def decode_reply(message: str | bytes) -> np.ndarray:
 def ws_error(error: Exception) -> BFMError:
     if isinstance(error, InvalidStatus):
         response = error.response
-        return ServerError(response.status_code, response.body.decode("utf-8", "replace").strip() or response.reason_phrase)
+        text = response.body.decode("utf-8", "replace").strip() if response.body else ""
+        return ServerError(response.status_code, text or response.reason_phrase)
     if isinstance(error, ConnectionClosed):
         reason = error.rcvd.reason if error.rcvd else "no close frame"
         return ConnectionFailed(f"the stream closed: {reason}")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -40,7 +41,10 @@ def fresh_venv(tmp_path_factory) -> Path:
     # --without-pip: the running pip installs into the new venv (--python), which saves seeding one there.
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(root / "venv")], check=True)
     python = root / "venv" / "bin" / "python"
-    install = subprocess.run([*PIP, "--python", str(python), "install", "-q", *QUICK, str(PACKAGE)],
+    # From a copy: pip builds in the source tree (build/, *.egg-info), and others work in this checkout.
+    source = root / "bfm-client"
+    shutil.copytree(PACKAGE, source, ignore=shutil.ignore_patterns("tests", "build", "*.egg-info", "__pycache__"))
+    install = subprocess.run([*PIP, "--python", str(python), "install", "-q", *QUICK, str(source)],
                              capture_output=True, text=True, timeout=300)
     assert install.returncode == 0, install.stderr
     return root / "venv"
@@ -55,8 +59,8 @@ def test_the_install_pulls_no_torch_nor_mujoco(fresh_venv):
 
 
 def test_the_fresh_install_imports_talks_to_the_server_and_has_the_cli(fresh_venv, server, tmp_path):
-    code = ("import sys, bfm_client; c = bfm_client.Client(sys.argv[1]); z = c.infer_goal('t_pose').z;"
-            "print(z.dtype, z.shape, sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'mujoco', 'service', 'sim')))")
+    code = ("import sys, bfm_client; c = bfm_client.Client(sys.argv[1]); z = c.infer_goal('t_pose').z; heavy = "
+            "('torch', 'mujoco', 'service', 'sim'); print(z.dtype, z.shape, [m for m in sys.modules if m in heavy])")
     done = subprocess.run([str(fresh_venv / "bin" / "python"), "-c", code, server.url], cwd=tmp_path,
                           capture_output=True, text=True, env={"PATH": os.environ["PATH"]})
     assert done.returncode == 0, done.stderr

@@ -17,7 +17,8 @@ CASES = [
                                       {"name": "raise_arms", "params": {"left": "high", "right": "high"}}]}),
     (0.5 * R.stand() + R.walk(),
      {"combine": "sum", "terms": [{"weight": 0.5, "name": "stand"}, {"name": "walk"}]}),
-    (R.stand() + R.walk() + R.run(), {"combine": "sum", "terms": [{"name": "stand"}, {"name": "walk"}, {"name": "run"}]}),
+    (R.stand() + R.walk() + R.run(),
+     {"combine": "sum", "terms": [{"name": "stand"}, {"name": "walk"}, {"name": "run"}]}),
     (R.stand() * R.still() * R.crouch(head_height=1.0),
      {"combine": "product", "terms": [{"name": "stand"}, {"name": "still"},
                                       {"name": "crouch", "params": {"head_height": 1.0}}]}),
@@ -31,7 +32,8 @@ CASES = [
      {"combine": "geometric", "terms": [{"weight": 3.0, "name": "hands_height"}, {"name": "stand"}]}),
     (2 * R.walk(), {"combine": "sum", "terms": [{"weight": 2.0, "name": "walk"}]}),
     ((R.stand() + R.walk()) * R.still(),
-     {"combine": "product", "terms": [{"combine": "sum", "terms": [{"name": "stand"}, {"name": "walk"}]}, {"name": "still"}]}),
+     {"combine": "product",
+      "terms": [{"combine": "sum", "terms": [{"name": "stand"}, {"name": "walk"}]}, {"name": "still"}]}),
     (R.term("move", speed=np.float32(1.5)), {"name": "move", "params": {"speed": 1.5}}),
 ]
 

@@ -16,6 +16,10 @@ class Settings(BaseSettings):
 
     checkpoint: Path = Field(Path("checkpoints/default"), description="checkpoint folder to serve")
     device: str = Field("cpu", description="torch device for the model")
+    torch_threads: int = Field(
+        1, ge=1, le=256, description="torch intra-op threads while serving; small batches run fastest on one, "
+        "and the compute thread and rollout workers already run in parallel",
+    )
     host: str = Field("127.0.0.1", description="bind address; loopback unless you mean to expose the server")
     port: int = Field(8000, ge=0, le=65535)
     workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes (each loads its own model)")

@@ -92,6 +92,8 @@ def load_state(settings: Settings) -> ServiceState:
             f"{model.obs_dim}/{model.action_dim}, backend {backend.obs_dim}/{backend.action_dim}"
         )
     buffer = None if arrays is None else _cache_buffer(model, backend, arrays, path)
+    # Start-up's big B pass used every core; serving's one-row passes are slower with intra-op threads.
+    torch.set_num_threads(settings.torch_threads)
     state = ServiceState(settings, model, backend, buffer, _sha256(Path(path) / WEIGHTS_FILE))
     log.info(
         "loaded %s (z_dim %d, buffer %d states) in %.1f s",

@@ -53,7 +53,7 @@ class EvalConfig:
     goal_states: int = 20  # buffer states held out (not used for reward inference) as goals
     tracking_trajectories: int = 10  # simulator trajectories tracked besides the shipped clips
     tracking_length: int = 200  # frames tracked per clip or trajectory, at most
-    tracking_random_z: int = 8  # random latents per seed for the tracking baseline
+    tracking_random_z: int = 4  # random latents per seed for the tracking baseline (tracking is costly)
     qpos_noise: float = 0.02  # rad, std of the joint-angle noise of standing (and tracking) starts
     qvel_noise: float = 0.05  # std of the velocity noise of those starts
     batch_size: int = 32  # environments stepped together; each copy holds ~35 MB and the per-env step dominates
@@ -321,7 +321,8 @@ def evaluate_start_set(engine: Engine, start_set: str, config: EvalConfig, rewar
     s = len(config.seeds)
     rz = traces[RANDOM_Z]
     baseline = {name: traces[name] for name in ("random_actions", "zero_action")}
-    out: dict[str, Any] = {"reward": {}, "goal": {}, "failed_episodes": int(sum(t.failed.sum() for t in traces.values()))}
+    failed = int(sum(t.failed.sum() for t in traces.values()))
+    out: dict[str, Any] = {"reward": {}, "goal": {}, "failed_episodes": failed}
     rz_returns = rz.reward.sum(1).reshape(s, k, config.episodes, -1)
     for j, label in enumerate(rewards):
         direct = {v: traces[f"{v}/{label}"].reward[:, :, j].sum(1) for v in ZERO_SHOT if f"{v}/{label}" in traces}
@@ -376,12 +377,14 @@ def evaluate_tracking(engine: Engine, config: EvalConfig) -> dict[str, Any]:
             ref = refs[name][0]
             zero_shot, hold, zero, rz = traces[4 * n : 4 * n + 4]
             static = np.broadcast_to(starts[name][:, None], (len(starts[name]), steps + 1, env.nq))
-            per_method = {"zero_shot": tracking_errors(zero_shot.qpos, ref), "hold_first_pose": tracking_errors(hold.qpos, ref),
-                          "first_pose_static": tracking_errors(static, ref), "zero_action": tracking_errors(zero.qpos, ref)}
+            per_method = {"zero_shot": tracking_errors(zero_shot.qpos, ref),
+                          "hold_first_pose": tracking_errors(hold.qpos, ref),
+                          "first_pose_static": tracking_errors(static, ref),
+                          "zero_action": tracking_errors(zero.qpos, ref)}
             rz_e = tracking_errors(rz.qpos, ref)
             out[name] = {"frames": steps, **{
                 metric: method_stats({m: d[metric] for m, d in per_method.items()},
-                                     rz_e[metric].reshape(len(config.seeds), k, config.episodes), higher_is_better=False)
+                                     rz_e[metric].reshape(len(config.seeds), k, config.episodes), False)
                 for metric in rz_e}}
     return out
 
@@ -514,8 +517,9 @@ def markdown(results: dict[str, Any]) -> str:
         if "stand_upright" in section:
             lines += [f"Fraction of steps with the head above {UPRIGHT_HEAD_HEIGHT} m, `stand`:", ""]
             lines += _table({"stand": section["stand_upright"]}, 2)
-        for metric, title in (("joint_end", "final joint-angle RMS (rad)"), ("joint_best", "best joint-angle RMS over the "
-                              "episode (rad)"), ("height_end", "final root-height error (m)")):
+        for metric, title in (("joint_end", "final joint-angle RMS (rad)"),
+                              ("joint_best", "best joint-angle RMS over the episode (rad)"),
+                              ("height_end", "final root-height error (m)")):
             rows = {goal: cells[metric] for goal, cells in section["goal"].items()}
             lines += [f"## Goal reaching, {name} starts: {title}", ""]
             if metric == "joint_end":
@@ -523,7 +527,8 @@ def markdown(results: dict[str, Any]) -> str:
                           "lying from standing. Best-over-episode values are minima over the steps.", ""]
             lines += _table(_pool_rows(rows, "buffer_", "buffer states ({n}, pooled)"), 3)
         lines += [f"Simulation failures (episodes stopped early): {section['failed_episodes']}", ""]
-    for metric, title in (("joint", "mean per-frame joint-angle RMS (rad)"), ("height", "mean per-frame root-height error (m)")):
+    for metric, title in (("joint", "mean per-frame joint-angle RMS (rad)"),
+                          ("height", "mean per-frame root-height error (m)")):
         rows = {name: cells[metric] for name, cells in results["tracking"].items()}
         lines += [f"## Tracking from the reference's first state: {title}", ""]
         lines += _table(_pool_rows(rows, "sim/", "simulator trajectories ({n}, pooled)"), 3)
@@ -542,9 +547,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch-size", type=int, help="environments stepped together")
     parser.add_argument("--no-write", action="store_true", help="print the tables, write nothing")
     args = parser.parse_args(argv)
-    overrides = {k: v for k, v in dict(episodes=args.episodes, episode_length=args.episode_length, random_z=args.random_z,
-                                      seeds=tuple(args.seeds) if args.seeds else None, batch_size=args.batch_size,
-                                      rewards=tuple(args.rewards) if args.rewards else None).items() if v is not None}
+    given = dict(episodes=args.episodes, episode_length=args.episode_length, random_z=args.random_z,
+                 seeds=tuple(args.seeds) if args.seeds else None, batch_size=args.batch_size,
+                 rewards=tuple(args.rewards) if args.rewards else None)
+    overrides = {k: v for k, v in given.items() if v is not None}
     overrides["write"] = not args.no_write
     config = EvalConfig.quick(**overrides) if args.quick else EvalConfig(**overrides)
     results = evaluate(args.checkpoint, config)

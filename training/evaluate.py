@@ -312,10 +312,9 @@ def evaluate_start_set(engine: Engine, start_set: str, config: EvalConfig, rewar
     for label, variants in reward_z.items():
         for variant, z in variants.items():
             groups[f"{variant}/{label}"] = Group(qpos, qvel, z=np.broadcast_to(z, (e, len(z))))
-    goal_z = {}
-    for name, goal in goals.items():
-        goal_z[name] = bfm.infer_goal(env.observation_from_state(goal, np.zeros(env.nv))).numpy()[0]
-        groups[f"goal/{name}"] = Group(qpos, qvel, z=np.broadcast_to(goal_z[name], (e, bfm.z_dim)))
+    for name, goal in goals.items():  # z = B of the goal at rest
+        z = bfm.infer_goal(env.observation_from_state(goal, np.zeros(env.nv))).numpy()[0]
+        groups[f"goal/{name}"] = Group(qpos, qvel, z=np.broadcast_to(z, (e, bfm.z_dim)))
     traces = dict(zip(groups, engine.run(list(groups.values()), steps, list(rewards.values()))))
 
     s = len(config.seeds)

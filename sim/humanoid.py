@@ -123,12 +123,19 @@ class DMCHumanoidSpec:
 
     actuation: Literal["torque", "pd"] = "pd"
     pd_scale: float = DEFAULT_PD_SCALE
+    # Balance lives in the legs: a small steady offset there topples the humanoid where the same offset on the
+    # arms does nothing, so the legs and abdomen may get a smaller range than the arms (None: pd_scale).
+    pd_leg_scale: float | None = None
 
     def __post_init__(self) -> None:
         if self.actuation not in ("torque", "pd"):
             raise ValueError(f"actuation must be 'torque' or 'pd', got {self.actuation!r}")
-        if not (isinstance(self.pd_scale, (int, float)) and 0 < self.pd_scale <= 10):
-            raise ValueError(f"pd_scale must be a number in (0, 10], got {self.pd_scale!r}")
+        for name in ("pd_scale", "pd_leg_scale"):
+            value = getattr(self, name)
+            if name == "pd_leg_scale" and value is None:
+                continue
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 < value <= 10):
+                raise ValueError(f"{name} must be a number in (0, 10], got {value!r}")
 
 
 class DMCHumanoid:
@@ -136,8 +143,9 @@ class DMCHumanoid:
 
     backend_id = "dmc_humanoid"
 
-    def __init__(self, actuation: Literal["torque", "pd"] = "pd", pd_scale: float = DEFAULT_PD_SCALE):
-        self._params = DMCHumanoidSpec(actuation=actuation, pd_scale=float(pd_scale))
+    def __init__(self, actuation: Literal["torque", "pd"] = "pd", pd_scale: float = DEFAULT_PD_SCALE,
+                 pd_leg_scale: float | None = None):
+        self._params = DMCHumanoidSpec(actuation=actuation, pd_scale=pd_scale, pd_leg_scale=pd_leg_scale)
         self.model = load_suite_model(actuation)
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)  # for pure evaluations of other states
@@ -157,6 +165,10 @@ class DMCHumanoid:
         self.standing_qpos = _standing_qpos(m)
         self.standing_angles = self.standing_qpos[self.actuator_qpos].copy()
         self._half_range = 0.5 * (self.joint_range[:, 1] - self.joint_range[:, 0])
+        legs = np.array([not name.startswith(("left_shoulder", "right_shoulder", "left_elbow", "right_elbow"))
+                         for name in self.actuator_names])
+        leg_scale = self.pd_scale if pd_leg_scale is None else pd_leg_scale
+        self._target_span = np.where(legs, leg_scale, self.pd_scale) * self._half_range  # radians per unit action
         self._rng = np.random.default_rng()
         self.reset()
 
@@ -174,7 +186,7 @@ class DMCHumanoid:
         return {"id": self.backend_id, **dataclasses.asdict(self._params)}
 
     def __repr__(self) -> str:
-        return f"DMCHumanoid(actuation={self.actuation!r}, pd_scale={self.pd_scale})"
+        return f"DMCHumanoid({', '.join(f'{k}={v!r}' for k, v in dataclasses.asdict(self._params).items())})"
 
     # ---- actions -----------------------------------------------------------------------------------------
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
@@ -187,14 +199,14 @@ class DMCHumanoid:
         a = np.clip(a, -1.0, 1.0)
         if self.actuation == "torque":
             return a
-        target = self.standing_angles + a * self.pd_scale * self._half_range
+        target = self.standing_angles + a * self._target_span
         return np.clip(target, self.joint_range[:, 0], self.joint_range[:, 1])
 
     def targets_to_action(self, targets: np.ndarray) -> np.ndarray:
         """The pd action whose joint targets are `targets` (radians per actuator), clipped to [-1, 1]."""
         if self.actuation != "pd":
             raise ValueError("targets_to_action needs pd actuation")
-        a = (np.asarray(targets, np.float64) - self.standing_angles) / (self.pd_scale * self._half_range)
+        a = (np.asarray(targets, np.float64) - self.standing_angles) / self._target_span
         return np.clip(a, -1.0, 1.0)
 
     @property

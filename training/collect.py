@@ -74,4 +74,4 @@ class Collector:
 
 
 def backend_spec(cfg: TrainConfig) -> dict:
-    return {"id": "dmc_humanoid", "actuation": cfg.actuation, "pd_scale": cfg.pd_scale}
+    return {"id": "dmc_humanoid", "actuation": cfg.actuation, "pd_scale": cfg.pd_scale, "pd_leg_scale": cfg.pd_leg_scale}

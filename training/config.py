@@ -19,7 +19,8 @@ class TrainConfig:
     torch_threads: int = 1  # one thread per run is the most updates per core on a small CPU
     # simulator
     actuation: str = "pd"
-    pd_scale: float = 0.3  # fraction of each joint's half range an action of 1 moves the target
+    pd_scale: float = 0.5  # fraction of each arm joint's half range an action of 1 moves the target
+    pd_leg_scale: float = 0.1  # the same for legs and abdomen: larger and small offsets topple the humanoid
     num_envs: int = 16
     episode_length: int = 300  # steps (40 Hz): 7.5 s
     init_mix: dict[str, float] = field(default_factory=lambda: {"default": 0.6, "random": 0.2, "fall": 0.2})
@@ -58,7 +59,7 @@ class TrainConfig:
     motion_noise: float = 0.02
     bc_coef: float = 1.0  # actor regression onto the motion actions for the motion's own z
     bc_batch_size: int = 128
-    anchor_coef: float = 0.05  # pull on |a|^2: keeps the actor near the standing anchor, away from saturation
+    anchor_coef: float = 1.0  # pull on |a|^2: keeps the actor near the standing anchor, away from saturation
     # bookkeeping
     log_every: int = 200
     snapshot_minutes: float = 5.0

@@ -290,7 +290,7 @@ class DMCHumanoid:
         ctrl = self.action_to_ctrl(action)
         d, m = self.data, self.model
         d.ctrl[:] = ctrl
-        before = [w.number for w in d.warning]
+        before = d.warning.number.copy()  # one array read: a Python loop here costs more than the physics
         # As dm_control's legacy step: mj_step1 ran for the current state, so finish it, then leave
         # position/velocity-dependent fields in sync with the new (qpos, qvel).
         mujoco.mj_step2(m, d)
@@ -300,9 +300,9 @@ class DMCHumanoid:
         self._check(before)
         return self.observation()
 
-    def _check(self, before: list[int]) -> None:
+    def _check(self, before: np.ndarray) -> None:
         d = self.data
-        raised = [mujoco.mjtWarning(i).name for i, w in enumerate(d.warning) if w.number > before[i]]
+        raised = [mujoco.mjtWarning(i).name for i in np.flatnonzero(d.warning.number > before)]
         if raised or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
             what = ", ".join(raised) if raised else "non-finite qpos/qvel"
             raise SimulationError(

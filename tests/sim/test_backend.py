@@ -11,7 +11,7 @@ import sim
 
 def test_registry_round_trips_spec(pd_env):
     spec = pd_env.spec()
-    assert spec == {"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.15}
+    assert spec == {"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.15, "pd_leg_scale": None}
     assert json.loads(json.dumps(spec)) == spec
     again = sim.make_backend(spec)
     assert again.spec() == spec
@@ -129,3 +129,16 @@ def test_unstable_simulation_raises_one_clear_error(torque_env):
             torque_env.step(np.zeros(21))
     torque_env.reset()  # usable again after a reset
     assert np.all(np.isfinite(torque_env.step(np.zeros(21))))
+
+
+def test_leg_scale_shrinks_only_leg_and_abdomen_targets():
+    env = sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.5, "pd_leg_scale": 0.1})
+    span = env.action_to_ctrl(np.ones(env.action_dim)) - env.standing_angles
+    half_range = 0.5 * (env.joint_range[:, 1] - env.joint_range[:, 0])
+    arms = np.array([n.startswith(("left_shoulder", "right_shoulder", "left_elbow", "right_elbow"))
+                     for n in env.actuator_names])
+    unclipped = env.standing_angles + np.where(arms, 0.5, 0.1) * half_range <= env.joint_range[:, 1]
+    np.testing.assert_allclose(span[unclipped], (np.where(arms, 0.5, 0.1) * half_range)[unclipped])
+    np.testing.assert_allclose(env.targets_to_action(env.action_to_ctrl(np.full(21, 0.3)))[unclipped], 0.3)
+    with pytest.raises(ValueError, match="pd_leg_scale must be a number"):
+        sim.make_backend({"id": "dmc_humanoid", "pd_leg_scale": -1})

@@ -28,6 +28,11 @@ from training.config import TrainConfig
 from training.fb import FBAgent, MotionSet
 
 
+# Logged from each quick evaluation; the first one picks the best checkpoint.
+QUICK_EVAL_KEYS = ("standing/reward/zero_shot", "standing/reward/random_z", "standing/reward/zero_action",
+                   "standing/upright/zero_shot", "standing/wins/zero_shot")
+
+
 def record_motions(cfg: TrainConfig, env, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
     """Play every scripted motion a few times with small noise: the unlabelled behaviour data set.
 
@@ -172,15 +177,17 @@ class Run:
         return folder
 
     def export_and_evaluate(self) -> None:
-        from training.evaluate import quick_score  # evaluation imports the heavy rollout machinery lazily
+        """Quick evaluation of the current model; the best by zero-shot return from standing is kept in best/."""
+        from training.evaluate import EvalConfig, evaluate  # the rollout machinery is only needed here
 
         folder = self.export(self.dir / "checkpoint")
-        scores = quick_score(folder, seed=self.cfg.seed)
+        summary = evaluate(folder, EvalConfig.quick(seeds=(self.cfg.seed,), write=False))["summary"]
+        scores = {k: summary[k] for k in QUICK_EVAL_KEYS if k in summary}
         self.log({"eval": scores})
-        if scores["score"] > self.best_score:
-            self.best_score = scores["score"]
+        if scores.get(QUICK_EVAL_KEYS[0], -np.inf) > self.best_score:
+            self.best_score = scores[QUICK_EVAL_KEYS[0]]
             self.export(self.dir / "best")
-            (self.dir / "best" / "quick_eval.json").write_text(json.dumps(scores, indent=2))
+            (self.dir / "best" / "quick_eval.json").write_text(json.dumps(summary, indent=2))
 
     def snapshot(self) -> None:
         state = {

@@ -65,3 +65,11 @@ def test_resume_continues_from_the_snapshot(tmp_path):
 def test_unknown_option_is_rejected():
     with pytest.raises(ValueError, match="unknown training options"):
         TrainConfig.from_dict({"batch": 3})
+
+
+def test_quick_evaluation_is_logged_and_keeps_the_best(tmp_path):
+    run = Run(tiny(tmp_path, total_updates=4, eval_every=4))
+    run.train()
+    evals = [line for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines() if '"eval"' in line]
+    assert len(evals) == 1 and "standing/reward/zero_shot" in evals[0]
+    assert model.load(tmp_path / "run" / "best").metadata["training"]["updates"] == 4

@@ -2,8 +2,8 @@
 
     python -m bench.service_bench [--checkpoint DIR] [--json OUT]
 
-Without --checkpoint a synthetic one is built (random weights, a 5000-state buffer collected with random
-actions): the ratios measure serving overheads, which do not depend on the weights being trained.
+Without --checkpoint a synthetic one is built (random weights at M-1 widths, a 5000-state buffer collected with
+random actions): the ratios measure serving overheads, which do not depend on the weights being trained.
 Servers run as `python -m service` subprocesses, so that the client's Python does not share a GIL with them.
 """
 
@@ -13,6 +13,7 @@ import argparse
 import asyncio
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -32,7 +33,8 @@ import sim
 from service.rollouts import RolloutPlan, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
-LATENCY_CALLS = 300
+LATENCY_CALLS = 100
+ROUNDS = 5
 THROUGHPUT_S = 4.0
 CLIENTS = 16
 ROLLOUT_STEPS = 400
@@ -69,7 +71,7 @@ class Server:
 
 
 def _mean_seconds(fn, calls: int) -> float:
-    for _ in range(20):  # warm-up
+    for _ in range(min(calls, 20)):  # warm-up
         fn()
     started = time.perf_counter()
     for _ in range(calls):
@@ -77,15 +79,21 @@ def _mean_seconds(fn, calls: int) -> float:
     return (time.perf_counter() - started) / calls
 
 
+def _interleaved(variants: dict, calls: int, rounds: int = ROUNDS) -> dict[str, float]:
+    """Median over rounds of each variant's mean time, the variants taking turns: drift on a shared machine
+    (other processes, frequency changes) then hits them all alike instead of whichever ran at the wrong time."""
+    samples: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(rounds):
+        for name, fn in variants.items():
+            samples[name].append(_mean_seconds(fn, calls))
+    return {name: float(np.median(values)) for name, values in samples.items()}
+
+
 def act_latency(bfm: model.BFM, url: str) -> dict[str, float]:
     obs, z = np.zeros(bfm.obs_dim, np.float32), bfm.sample_z(1, torch.Generator().manual_seed(0)).numpy()[0]
-    in_process = _mean_seconds(lambda: bfm.act(obs, z).numpy(), LATENCY_CALLS)
     json_body = {"obs": obs.tolist(), "z": z.tolist()}
     packed, headers = codec.packb({"obs": obs, "z": z}), {"content-type": codec.MSGPACK, "accept": codec.MSGPACK}
-    with httpx.Client(base_url=url) as client:
-        http_json = _mean_seconds(lambda: client.post("/act", json=json_body).json(), LATENCY_CALLS)
-        http_msgpack = _mean_seconds(lambda: codec.unpackb(client.post("/act", content=packed, headers=headers).content), LATENCY_CALLS)
-    with connect(url.replace("http", "ws") + "/act/stream") as ws:
+    with httpx.Client(base_url=url) as client, connect(url.replace("http", "ws") + "/act/stream") as ws:
         ws.send(codec.packb({"obs": obs, "z": z}))
         ws.recv()
         frame = codec.packb({"obs": obs})
@@ -94,37 +102,47 @@ def act_latency(bfm: model.BFM, url: str) -> dict[str, float]:
             ws.send(frame)
             return codec.unpackb(ws.recv())
 
-        websocket = _mean_seconds(ws_call, LATENCY_CALLS)
-    return {
-        "in_process_ms": in_process * 1e3,
-        "http_json_ms": http_json * 1e3,
-        "http_msgpack_ms": http_msgpack * 1e3,
-        "websocket_ms": websocket * 1e3,
-        "http_json_vs_in_process": http_json / in_process,
-        "http_msgpack_vs_in_process": http_msgpack / in_process,
-        "websocket_vs_in_process": websocket / in_process,
-    }
+        t = _interleaved({
+            "in_process": lambda: bfm.act(obs, z).numpy(),
+            "http_json": lambda: client.post("/act", json=json_body).json(),
+            "http_msgpack": lambda: codec.unpackb(client.post("/act", content=packed, headers=headers).content),
+            "websocket": ws_call,
+        }, LATENCY_CALLS)
+    out = {f"{name}_ms": seconds * 1e3 for name, seconds in t.items()}
+    for name in ("http_json", "http_msgpack", "websocket"):
+        out[f"{name}_vs_in_process"] = t[name] / t["in_process"]
+    return out
 
 
-def act_throughput(url: str, obs_dim: int, z_dim: int, clients: int = CLIENTS, seconds: float = THROUGHPUT_S) -> float:
-    """Requests per second from `clients` concurrent connections, one observation each."""
+async def _raw_client(port: int, request: bytes, stop: float) -> int:
+    # A minimal keep-alive HTTP/1.1 client (as wrk would be): httpx's own per-request cost (~1 ms) would
+    # otherwise cap the load below what the server can take, and hide what batching changes.
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    done = 0
+    try:
+        while time.monotonic() < stop:
+            writer.write(request)
+            head = await reader.readuntil(b"\r\n\r\n")
+            length = int(re.search(rb"content-length:\s*(\d+)", head, re.I).group(1))
+            await reader.readexactly(length)
+            if not head.startswith(b"HTTP/1.1 200"):
+                raise RuntimeError(f"/act answered {head.splitlines()[0]!r}")
+            done += 1
+    finally:
+        writer.close()
+    return done
+
+
+def act_throughput(port: int, obs_dim: int, z_dim: int, clients: int = CLIENTS, seconds: float = THROUGHPUT_S) -> float:
+    """Requests per second from `clients` concurrent keep-alive connections, one observation each (msgpack)."""
     body = codec.packb({"obs": np.zeros(obs_dim, np.float32), "z": np.ones(z_dim, np.float32)})
-    headers = {"content-type": codec.MSGPACK, "accept": codec.MSGPACK}
+    head = (f"POST /act HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: {codec.MSGPACK}\r\n"
+            f"Accept: {codec.MSGPACK}\r\nContent-Length: {len(body)}\r\n\r\n")
+    request = head.encode() + body
 
     async def main() -> int:
-        limits = httpx.Limits(max_connections=clients)
-        async with httpx.AsyncClient(base_url=url, limits=limits, timeout=30) as client:
-            stop = time.monotonic() + seconds
-
-            async def one() -> int:
-                n = 0
-                while time.monotonic() < stop:
-                    answer = await client.post("/act", content=body, headers=headers)
-                    answer.raise_for_status()
-                    n += 1
-                return n
-
-            return sum(await asyncio.gather(*(one() for _ in range(clients))))
+        stop = time.monotonic() + seconds
+        return sum(await asyncio.gather(*(_raw_client(port, request, stop) for _ in range(clients))))
 
     started = time.perf_counter()
     done = asyncio.run(main())
@@ -134,29 +152,38 @@ def act_throughput(url: str, obs_dim: int, z_dim: int, clients: int = CLIENTS, s
 def rollout_rate(bfm: model.BFM, url: str) -> dict[str, float]:
     z = bfm.sample_z(1, torch.Generator().manual_seed(1))
     backend = sim.make_backend(bfm.metadata.get("backend"))
-    plan = RolloutPlan(z=z, steps=ROLLOUT_STEPS, init="default", seed=0, mean=True, score=None)
-    in_process = simulate(bfm, backend, plan, lambda *frame: True, threading.Event())
     body = {"z": z[0].tolist(), "steps": ROLLOUT_STEPS, "init": "default", "seed": 0}
+
+    def in_process() -> None:
+        plan = RolloutPlan(z=z, steps=ROLLOUT_STEPS, init="default", seed=0, mean=True, score=None)
+        simulate(bfm, backend, plan, lambda *frame: True, threading.Event())
+
     with httpx.Client(base_url=url, timeout=120) as client:
-        client.post("/rollout", json={**body, "steps": 5})  # the worker's backend is built on first use
-        started = time.perf_counter()
-        lines = client.post("/rollout", json=body).text.splitlines()
-        served = ROLLOUT_STEPS / (time.perf_counter() - started)
-        started = time.perf_counter()
-        msgpack_answer = client.post("/rollout", json=body, headers={"accept": codec.MSGPACK})
-        served_msgpack = ROLLOUT_STEPS / (time.perf_counter() - started)
-        assert len(lines) == ROLLOUT_STEPS + 1 and msgpack_answer.status_code == 200
-        plain = _mean_seconds(lambda: client.post("/rollout", json={**body, "steps": 200}).content, 3)
-        recorded = _mean_seconds(lambda: client.post("/rollout", json={**body, "steps": 200, "format": "rrd"}).content, 3)
+
+        def served(**extra) -> None:
+            answer = client.post("/rollout", json={**body, **extra.pop("body", {})}, **extra)
+            assert answer.status_code == 200 and answer.content
+
+        served(body={"steps": 5})  # the worker's backend is built on first use
+        t = _interleaved({
+            "in_process": in_process,
+            "served_jsonl": served,
+            "served_msgpack": lambda: served(headers={"accept": codec.MSGPACK}),
+        }, calls=1, rounds=3)
+        recording = _interleaved({
+            "plain": lambda: served(body={"steps": 200}),
+            "rrd": lambda: served(body={"steps": 200, "format": "rrd"}),
+        }, calls=1, rounds=3)
+    rate = {name: ROLLOUT_STEPS / seconds for name, seconds in t.items()}
     return {
-        "in_process_steps_per_s": in_process["steps_per_s"],
-        "served_jsonl_steps_per_s": served,
-        "served_msgpack_steps_per_s": served_msgpack,
-        "served_jsonl_vs_in_process": served / in_process["steps_per_s"],
-        "served_msgpack_vs_in_process": served_msgpack / in_process["steps_per_s"],
-        "rrd_rollout_ms": recorded * 1e3,
-        "plain_rollout_ms": plain * 1e3,
-        "rrd_vs_plain": recorded / plain,
+        "in_process_steps_per_s": rate["in_process"],
+        "served_jsonl_steps_per_s": rate["served_jsonl"],
+        "served_msgpack_steps_per_s": rate["served_msgpack"],
+        "served_jsonl_vs_in_process": rate["served_jsonl"] / rate["in_process"],
+        "served_msgpack_vs_in_process": rate["served_msgpack"] / rate["in_process"],
+        "plain_rollout_200_ms": recording["plain"] * 1e3,
+        "rrd_rollout_200_ms": recording["rrd"] * 1e3,
+        "rrd_vs_plain": recording["rrd"] / recording["plain"],
     }
 
 
@@ -191,7 +218,7 @@ def run(checkpoint: str | Path) -> dict:
     batched = Server(checkpoint)
     try:
         results["act_latency"] = act_latency(bfm, batched.url)
-        batched_rps = act_throughput(batched.url, bfm.obs_dim, bfm.z_dim)
+        batched_rps = act_throughput(batched.port, bfm.obs_dim, bfm.z_dim)
         results["rollout"] = rollout_rate(bfm, batched.url)
         results["infer_reward"] = reward_by_name(bfm, checkpoint, batched.url)
         batch_text = httpx.get(f"{batched.url}/metrics").text
@@ -199,7 +226,7 @@ def run(checkpoint: str | Path) -> dict:
         batched.close()
     unbatched = Server(checkpoint, "--act-batch-window-ms", "0", "--act-max-batch-rows", "1")
     try:
-        unbatched_rps = act_throughput(unbatched.url, bfm.obs_dim, bfm.z_dim)
+        unbatched_rps = act_throughput(unbatched.port, bfm.obs_dim, bfm.z_dim)
     finally:
         unbatched.close()
     results["act_throughput"] = {
@@ -222,12 +249,13 @@ def _mean_batch(metrics_text: str) -> float:
 
 
 def synthetic_checkpoint(folder: Path, buffer_states: int = 5000, seed: int = 0) -> Path:
-    """Random weights at a small but realistic width, and a buffer of states visited with random actions."""
+    """Random weights at Meta Motivo M-1's widths (z 256, actor and F 1024, B 256) and a buffer of states visited
+    with random actions: serving costs scale with the real network size, not with what the weights learnt."""
     from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig, ModelConfig
 
     torch.manual_seed(seed)
     config = ModelConfig(obs_dim=67, action_dim=21, archi=ArchiConfig(
-        z_dim=64, f=ForwardConfig(hidden_dim=256), b=BackwardConfig(hidden_dim=128), actor=ActorConfig(hidden_dim=256)))
+        z_dim=256, f=ForwardConfig(hidden_dim=1024), b=BackwardConfig(hidden_dim=256), actor=ActorConfig(hidden_dim=1024)))
     backend = sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.15})
     rng = np.random.default_rng(seed)
     rows: dict[str, list] = {"qpos": [], "qvel": [], "ctrl": [], "action": []}

@@ -16,6 +16,7 @@ from pathlib import Path
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+import mujoco
 import numpy as np
 import torch
 
@@ -76,6 +77,9 @@ class ServiceState:
 def load_state(settings: Settings) -> ServiceState:
     """Load and check everything; any inconsistency is a StartupError naming the file or the mismatch."""
     started = time.perf_counter()
+    # MuJoCo's default handler appends warnings to MUJOCO_LOG.TXT in the working directory; a server logs them.
+    # (The backend still sees every warning through MjData.warning and reports the rollout as unstable.)
+    mujoco.set_mju_user_warning(lambda message: log.warning("mujoco: %s", message))
     path = settings.checkpoint
     try:
         model = bfm.load(path, device=settings.device)

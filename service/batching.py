@@ -20,6 +20,8 @@ import numpy as np
 
 from model import BFM
 
+from service.deps import to_numpy
+
 
 @dataclass
 class _Pending:
@@ -116,4 +118,4 @@ class ActBatcher:
         else:
             obs = np.concatenate([p.obs for p in batch])
             z = np.concatenate([np.broadcast_to(p.z, (len(p.obs), p.z.shape[1])) for p in batch])
-        return self.model.act(obs, z, mean=mean).numpy()
+        return to_numpy(self.model.act(obs, z, mean=mean))

@@ -1,4 +1,4 @@
-"""Shared dependencies of the routers: the loaded state, the settings, and run-time shape checks.
+"""Shared dependencies of the routers: the loaded state, the settings, run-time shape checks, conversions.
 
 The dependencies are `async def` on purpose: FastAPI runs plain `def` dependencies on its thread pool, which
 would cost a thread hop per request and grow threads under load.
@@ -7,6 +7,7 @@ would cost a thread hop per request and grow threads under load.
 from __future__ import annotations
 
 import numpy as np
+import torch
 from fastapi import Request
 from starlette.requests import HTTPConnection
 
@@ -24,6 +25,11 @@ async def get_state(connection: HTTPConnection) -> ServiceState:
 
 async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
+
+
+def to_numpy(tensor: torch.Tensor) -> np.ndarray:
+    """A model output as numpy, wherever the model runs (`Settings.device` may be a GPU)."""
+    return tensor.detach().cpu().numpy()
 
 
 def check_width(array: np.ndarray, width: int, name: str) -> np.ndarray:

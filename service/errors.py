@@ -8,6 +8,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 log = logging.getLogger("service")
 
@@ -56,8 +57,33 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _http_error(request: Request, error: HTTPException) -> JSONResponse:
         return JSONResponse(error_body(str(error.detail)), status_code=error.status_code, headers=error.headers)
 
-    @app.exception_handler(Exception)
-    async def _unexpected(request: Request, error: Exception) -> JSONResponse:
-        # A bug, not a bad request: log it here, tell the client only that it happened.
-        log.exception("unexpected error on %s %s", request.method, request.url.path)
-        return JSONResponse(error_body("internal error; the server log has the details"), status_code=500)
+
+
+class CatchAllMiddleware:
+    """A bug (not a bad request) becomes a JSON 500 with no traceback, logged here.
+
+    Starlette's own `exception_handler(Exception)` answers too but then re-raises into the server, which drops
+    the keep-alive connection; catching here ends the request cleanly.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracking_send)
+        except Exception:
+            log.exception("unexpected error on %s %s", scope.get("method"), scope.get("path"))
+            if not started:  # once a stream has begun, the most we can do is end it
+                response = JSONResponse(error_body("internal error; the server log has the details"), status_code=500)
+                await response(scope, receive, send)

@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from service.batching import ActBatcher
-from service.errors import install_error_handlers
+from service.errors import CatchAllMiddleware, install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
 from service.recording import Recorder
 from service.rollouts import RolloutPool
@@ -72,6 +72,7 @@ def create_app(settings: Settings | None = None, preloaded: ServiceState | None 
     install_error_handlers(app)
     for router in (health.router, model.router, infer.router, act.router, rollout.router):
         app.include_router(router)
+    app.add_middleware(CatchAllMiddleware)  # innermost: errors become 500s before metrics count them
     if settings.api_key is not None:
         app.add_middleware(APIKeyMiddleware, api_key=settings.api_key.get_secret_value())
     app.add_middleware(MetricsMiddleware, metrics=metrics)

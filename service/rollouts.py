@@ -22,6 +22,7 @@ import torch
 import sim
 from model import BFM
 
+from service.deps import to_numpy
 from service.errors import ServiceError
 from service.metrics import Metrics
 from service.recording import Trajectory
@@ -87,7 +88,7 @@ FrameSink = Callable[[int, np.ndarray, np.ndarray, float | None], bool]  # (step
 def simulate(model: BFM, backend: Any, plan: RolloutPlan, sink: FrameSink, cancelled: threading.Event) -> dict:
     """Run `plan` on `backend`, handing each step to `sink`; returns the summary."""
     started = time.perf_counter()
-    generator = None if plan.mean else torch.Generator().manual_seed(plan.seed or 0)
+    generator = None if plan.mean else torch.Generator(device=model.device).manual_seed(plan.seed or 0)
     status, detail, total, steps = "done", None, 0.0, 0
     try:
         obs = backend.reset(seed=plan.seed, init=plan.init)
@@ -96,7 +97,7 @@ def simulate(model: BFM, backend: Any, plan: RolloutPlan, sink: FrameSink, cance
             if cancelled.is_set():
                 status = "cancelled"
                 break
-            action = model.act(obs, plan.z[t : t + 1] if per_step else plan.z, mean=plan.mean, generator=generator)[0].numpy()
+            action = to_numpy(model.act(obs, plan.z[t : t + 1] if per_step else plan.z, mean=plan.mean, generator=generator)[0])
             obs = backend.step(action)
             steps += 1
             reward = None if plan.score is None else float(plan.score(backend.features())[0])

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from service import library
-from service.deps import check_rows, check_width
+from service.deps import check_rows, check_width, to_numpy
 from service.errors import bad_input
 from service.schemas import GoalRequest, RewardInference, RewardSamples, TrackingRequest
 from service.state import ServiceState
@@ -26,17 +26,13 @@ class InferredZ:
     source: str | None = None
 
 
-def _numpy(tensor: torch.Tensor) -> np.ndarray:
-    return tensor.detach().cpu().numpy()
-
-
 def _from_weights(state: ServiceState, embeddings: torch.Tensor, reward: np.ndarray, how: RewardInference) -> np.ndarray:
     model, method = state.model, how.resolved_method
     if method == "lstsq":
         z = model.infer_reward_lstsq_from_embeddings(embeddings, reward, ridge=how.ridge)
     else:
         z = model.infer_reward_from_embeddings(embeddings, reward, weighted=method == "weighted")
-    return _numpy(z)
+    return to_numpy(z)
 
 
 def reward_from_samples(state: ServiceState, samples: RewardSamples, how: RewardInference) -> InferredZ:
@@ -49,7 +45,7 @@ def reward_from_samples(state: ServiceState, samples: RewardSamples, how: Reward
         z = model.infer_reward_lstsq(next_obs, samples.reward, ridge=how.ridge)
     else:
         z = model.infer_reward(next_obs, samples.reward, weighted=how.resolved_method == "weighted")
-    return InferredZ(_numpy(z), how.resolved_method, len(next_obs), "samples")
+    return InferredZ(to_numpy(z), how.resolved_method, len(next_obs), "samples")
 
 
 def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> InferredZ:
@@ -89,7 +85,7 @@ def goal(state: ServiceState, request: GoalRequest) -> InferredZ:
         obs = obs[0] if qpos.ndim == 1 else obs
     else:
         obs = check_rows(check_width(request.obs, model.obs_dim, "goal.obs"), state.settings.max_batch, "goal.obs")
-    z = _numpy(model.infer_goal(obs))
+    z = to_numpy(model.infer_goal(obs))
     return InferredZ(z[0] if obs.ndim == 1 else z, "goal")
 
 
@@ -115,4 +111,4 @@ def tracking_observations(state: ServiceState, request: TrackingRequest) -> tupl
 
 def tracking(state: ServiceState, request: TrackingRequest) -> InferredZ:
     obs, _ = tracking_observations(state, request)
-    return InferredZ(_numpy(state.model.infer_tracking(obs)), "tracking")
+    return InferredZ(to_numpy(state.model.infer_tracking(obs)), "tracking")

@@ -10,7 +10,7 @@ from bfm_client import codec
 from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from service.deps import check_match, check_rows, check_width, get_state
+from service.deps import check_match, check_rows, check_width, get_state, to_numpy
 from service.errors import ServiceError, bad_input
 from service.schemas import ActRequest, ActResponse, StreamFrame, ValueRequest, ValueResponse
 from service.state import ServiceState
@@ -49,7 +49,7 @@ def _q_values(state: ServiceState, body: ValueRequest) -> np.ndarray | float:
         raise bad_input(f"action: expected {n} rows (one per obs row), got {len(np.atleast_2d(action))}")
     z_policy = _checked_z(state, body.z_policy, n, "z_policy")
     z_reward = _checked_z(state, body.z_reward, n, "z_reward")
-    q = model.q_value(obs, action, z_policy, z_reward).numpy()
+    q = to_numpy(model.q_value(obs, action, z_policy, z_reward))
     return float(q[0]) if obs.ndim == 1 else q
 
 

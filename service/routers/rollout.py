@@ -15,7 +15,7 @@ from fastapi import APIRouter, Depends, Request, Response
 from fastapi.responses import StreamingResponse
 
 from service import library, tasks
-from service.deps import check_width, get_state
+from service.deps import check_width, get_state, to_numpy
 from service.errors import bad_input
 from service.rollouts import FrameChannel, RolloutPlan, TrajectoryRecorder, simulate
 from service.schemas import RewardInference, RolloutRequest
@@ -61,7 +61,7 @@ def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
         task = {"goal": body.goal.model_dump(exclude_none=True)} if body.goal.pose else {"goal": "given"}
     else:
         obs, clip = tasks.tracking_observations(state, body.tracking)
-        z = model.infer_tracking(obs).numpy()
+        z = to_numpy(model.infer_tracking(obs))
         default_steps = len(z)
         task = {"tracking": body.tracking.clip or "given", "frames": len(z)}
     steps = body.steps or default_steps
@@ -74,7 +74,7 @@ def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
     if body.score is not None:
         task["score"] = body.score
     return RolloutPlan(
-        z=torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32)),
+        z=torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32)).to(model.device),  # moved once, not per step
         steps=steps,
         init=_init(state, body, clip),
         seed=body.seed,

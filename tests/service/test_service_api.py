@@ -26,10 +26,11 @@ def test_health_and_readiness(client):
     assert client.get("/readyz").json() == {"status": "ready"}
 
 
-def test_model_info(client, tiny_checkpoint):
+def test_model_info(client, tiny_checkpoint, bfm):
     info = client.get("/model").json()
     assert (info["obs_dim"], info["action_dim"], info["z_dim"], info["seq_length"]) == (OBS, ACTION, Z, 8)
-    assert info["backend"] == {"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.15}
+    assert info["backend"] == sim.make_backend(bfm.metadata["backend"]).spec()
+    assert info["backend"]["id"] == "dmc_humanoid" and info["backend"]["pd_scale"] == 0.15
     assert info["control_dt"] == pytest.approx(0.025)
     assert info["checkpoint"]["name"] == tiny_checkpoint.name and len(info["checkpoint"]["sha256"]) == 64
     assert info["inference_buffer_size"] == 300

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shutil
@@ -42,14 +43,20 @@ def broken_copies(tiny_checkpoint: Path, tmp: Path) -> dict[str, Path]:
 
     model.save_inference_buffer(bad_buffer, {"qpos": np.zeros((3, 5), np.float32), "qvel": np.zeros((3, 27), np.float32)})
     cases["bad_buffer"] = bad_buffer
+    public = tmp / "public"  # the public Meta Motivo layout: no metadata, so the HumEnv backend
+    shutil.copytree(tiny_checkpoint, public)
+    (public / "bfm_metadata.json").unlink()
+    cases["public"] = public
     return cases
 
 
-@pytest.mark.parametrize("case", ["missing", "corrupt", "mismatched", "bad_buffer"])
+@pytest.mark.parametrize("case", ["missing", "corrupt", "mismatched", "bad_buffer", "public"])
 def test_a_bad_checkpoint_stops_startup_with_one_line(tiny_checkpoint, tmp_path, case, capsys):
     from service.__main__ import main
 
     folder = broken_copies(tiny_checkpoint, tmp_path)[case]
+    if case == "public" and importlib.util.find_spec("humenv") is not None:
+        pytest.skip("HumEnv is installed: a public checkpoint starts")
     assert main(["--checkpoint", str(folder), "--port", str(free_port())]) == 1
     captured = capsys.readouterr()
     lines = [line for line in captured.err.splitlines() if line.strip()]

@@ -118,3 +118,36 @@ def test_oversized_bodies_are_413(strict_client):
         "next_obs": np.zeros((2000, 67), np.float32), "reward": np.ones(2000, np.float32)}}),
         headers={"content-type": codec.MSGPACK})
     assert packed.status_code == 413
+
+
+def test_without_an_inference_buffer_reward_by_name_is_a_clear_4xx(tiny_checkpoint, tmp_path):
+    import shutil
+
+    from fastapi.testclient import TestClient
+
+    from service.main import create_app
+    from service.settings import Settings
+
+    folder = tmp_path / "no_buffer"
+    shutil.copytree(tiny_checkpoint, folder)
+    (folder / "inference_buffer.safetensors").unlink()
+    with TestClient(create_app(Settings(checkpoint=folder))) as client:
+        answer = client.post("/infer/reward", json={"reward": "walk"})
+        assert answer.status_code == 422 and "no inference buffer" in answer.json()["detail"]
+        assert client.get("/model").json()["inference_buffer_size"] == 0
+        samples = {"samples": {"next_obs": [OBS, OBS], "reward": [0.0, 1.0]}}
+        assert client.post("/infer/reward", json=samples).status_code == 200
+
+
+def test_a_bug_is_a_json_500_without_traceback_and_the_connection_survives(client, monkeypatch):
+    from service import tasks
+
+    def bug(*args):
+        raise RuntimeError("internal detail that must not leak")
+
+    monkeypatch.setattr(tasks, "goal", bug)
+    answer = client.post("/infer/goal", json={"pose": "t_pose"})
+    assert answer.status_code == 500
+    assert answer.json() == {"detail": "internal error; the server log has the details"}
+    assert "leak" not in answer.text and "Traceback" not in answer.text
+    assert client.get("/healthz").status_code == 200  # same keep-alive connection

@@ -52,7 +52,18 @@ class Server:
     def __init__(self, checkpoint: Path, *flags: str) -> None:
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        command = [sys.executable, "-m", "service", "--checkpoint", str(checkpoint), "--port", str(self.port), "--log-level", "warning", *flags]
+        command = [
+            sys.executable,
+            "-m",
+            "service",
+            "--checkpoint",
+            str(checkpoint),
+            "--port",
+            str(self.port),
+            "--log-level",
+            "warning",
+            *flags,
+        ]
         self.process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 120
         while True:
@@ -102,12 +113,15 @@ def act_latency(bfm: model.BFM, url: str) -> dict[str, float]:
             ws.send(frame)
             return codec.unpackb(ws.recv())
 
-        t = _interleaved({
-            "in_process": lambda: bfm.act(obs, z).numpy(),
-            "http_json": lambda: client.post("/act", json=json_body).json(),
-            "http_msgpack": lambda: codec.unpackb(client.post("/act", content=packed, headers=headers).content),
-            "websocket": ws_call,
-        }, LATENCY_CALLS)
+        t = _interleaved(
+            {
+                "in_process": lambda: bfm.act(obs, z).numpy(),
+                "http_json": lambda: client.post("/act", json=json_body).json(),
+                "http_msgpack": lambda: codec.unpackb(client.post("/act", content=packed, headers=headers).content),
+                "websocket": ws_call,
+            },
+            LATENCY_CALLS,
+        )
     out = {f"{name}_ms": seconds * 1e3 for name, seconds in t.items()}
     for name in ("http_json", "http_msgpack", "websocket"):
         out[f"{name}_vs_in_process"] = t[name] / t["in_process"]
@@ -123,7 +137,7 @@ async def _raw_client(port: int, request: bytes, stop: float) -> int:
         while time.monotonic() < stop:
             writer.write(request)
             head = await reader.readuntil(b"\r\n\r\n")
-            length = int(re.search(rb"content-length:\s*(\d+)", head, re.I).group(1))
+            length = int(re.search(rb"content-length:\s*(\d+)", head, re.IGNORECASE).group(1))
             await reader.readexactly(length)
             if not head.startswith(b"HTTP/1.1 200"):
                 raise RuntimeError(f"/act answered {head.splitlines()[0]!r}")
@@ -136,8 +150,10 @@ async def _raw_client(port: int, request: bytes, stop: float) -> int:
 def act_throughput(port: int, obs_dim: int, z_dim: int, clients: int = CLIENTS, seconds: float = THROUGHPUT_S) -> float:
     """Requests per second from `clients` concurrent keep-alive connections, one observation each (msgpack)."""
     body = codec.packb({"obs": np.zeros(obs_dim, np.float32), "z": np.ones(z_dim, np.float32)})
-    head = (f"POST /act HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: {codec.MSGPACK}\r\n"
-            f"Accept: {codec.MSGPACK}\r\nContent-Length: {len(body)}\r\n\r\n")
+    head = (
+        f"POST /act HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: {codec.MSGPACK}\r\n"
+        f"Accept: {codec.MSGPACK}\r\nContent-Length: {len(body)}\r\n\r\n"
+    )
     request = head.encode() + body
 
     async def main() -> int:
@@ -165,15 +181,23 @@ def rollout_rate(bfm: model.BFM, url: str) -> dict[str, float]:
             assert answer.status_code == 200 and answer.content
 
         served(body={"steps": 5})  # the worker's backend is built on first use
-        t = _interleaved({
-            "in_process": in_process,
-            "served_jsonl": served,
-            "served_msgpack": lambda: served(headers={"accept": codec.MSGPACK}),
-        }, calls=1, rounds=3)
-        recording = _interleaved({
-            "plain": lambda: served(body={"steps": 200}),
-            "rrd": lambda: served(body={"steps": 200, "format": "rrd"}),
-        }, calls=1, rounds=3)
+        t = _interleaved(
+            {
+                "in_process": in_process,
+                "served_jsonl": served,
+                "served_msgpack": lambda: served(headers={"accept": codec.MSGPACK}),
+            },
+            calls=1,
+            rounds=3,
+        )
+        recording = _interleaved(
+            {
+                "plain": lambda: served(body={"steps": 200}),
+                "rrd": lambda: served(body={"steps": 200, "format": "rrd"}),
+            },
+            calls=1,
+            rounds=3,
+        )
     rate = {name: ROLLOUT_STEPS / seconds for name, seconds in t.items()}
     return {
         "in_process_steps_per_s": rate["in_process"],
@@ -214,7 +238,11 @@ def run(checkpoint: str | Path) -> dict:
     checkpoint = Path(checkpoint)
     bfm = model.load(checkpoint)
     torch.set_num_threads(1)  # as the server does while serving (Settings.torch_threads): like for like
-    results: dict = {"checkpoint": str(checkpoint), "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads()}
+    results: dict = {
+        "checkpoint": str(checkpoint),
+        "cpu_count": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+    }
     batched = Server(checkpoint)
     try:
         results["act_latency"] = act_latency(bfm, batched.url)
@@ -254,8 +282,16 @@ def synthetic_checkpoint(folder: Path, buffer_states: int = 5000, seed: int = 0)
     from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig, ModelConfig
 
     torch.manual_seed(seed)
-    config = ModelConfig(obs_dim=67, action_dim=21, archi=ArchiConfig(
-        z_dim=256, f=ForwardConfig(hidden_dim=1024), b=BackwardConfig(hidden_dim=256), actor=ActorConfig(hidden_dim=1024)))
+    config = ModelConfig(
+        obs_dim=67,
+        action_dim=21,
+        archi=ArchiConfig(
+            z_dim=256,
+            f=ForwardConfig(hidden_dim=1024),
+            b=BackwardConfig(hidden_dim=256),
+            actor=ActorConfig(hidden_dim=1024),
+        ),
+    )
     backend = sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.15})
     rng = np.random.default_rng(seed)
     rows: dict[str, list] = {"qpos": [], "qvel": [], "ctrl": [], "action": []}

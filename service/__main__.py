@@ -49,7 +49,12 @@ def main(argv: list[str] | None = None) -> int:
     except StartupError as error:
         print(f"bfm-serve: {error}", file=sys.stderr)
         return 1
-    common = dict(host=settings.host, port=settings.port, log_level=log_level, ws_max_size=settings.max_body_bytes)
+    common = {
+        "host": settings.host,
+        "port": settings.port,
+        "log_level": log_level,
+        "ws_max_size": settings.max_body_bytes,
+    }
     if settings.workers > 1:
         # Worker processes build their own app (and model) from the environment: hand them the flags there.
         state.close()

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from model import BFM
-
 from service.deps import to_numpy
 
 
@@ -99,7 +98,7 @@ class ActBatcher:
                 continue
             try:
                 actions = await loop.run_in_executor(self.executor, self._forward, batch, mean)
-            except Exception as error:  # the inputs were checked: this is a bug, tell every caller
+            except Exception as error:  # noqa: BLE001 (inputs were checked: a bug; tell every caller)
                 for pending in batch:
                     if not pending.future.done():
                         pending.future.set_exception(error)

@@ -58,7 +58,6 @@ def install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(error_body(str(error.detail)), status_code=error.status_code, headers=error.headers)
 
 
-
 class CatchAllMiddleware:
     """A bug (not a bad request) becomes a JSON 500 with no traceback, logged here.
 

@@ -9,9 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 import sim
-from sim import motions
-
 from service.errors import bad_input
+from sim import motions
 
 
 def reward(spec: dict) -> sim.Reward:

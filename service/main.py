@@ -27,8 +27,11 @@ and answers msgpack when sent `Accept: application/msgpack`. Errors are JSON `{"
 ERRORS = {
     status: {"model": ErrorResponse, "description": text}
     for status, text in {
-        400: "undecodable body", 401: "missing or wrong X-API-Key", 413: "body too large",
-        422: "invalid request (shape, NaN, unknown name, limits)", 503: "busy (see Retry-After) or loading",
+        400: "undecodable body",
+        401: "missing or wrong X-API-Key",
+        413: "body too large",
+        422: "invalid request (shape, NaN, unknown name, limits)",
+        503: "busy (see Retry-After) or loading",
     }.items()
 }
 
@@ -43,7 +46,11 @@ def create_app(settings: Settings | None = None, preloaded: ServiceState | None 
         state = preloaded or await asyncio.to_thread(load_state, settings)
         state.metrics = metrics
         state.batcher = ActBatcher(
-            state.model, state.compute, settings.act_batch_window_ms / 1e3, settings.act_max_batch_rows, metrics.record_batch
+            state.model,
+            state.compute,
+            settings.act_batch_window_ms / 1e3,
+            settings.act_max_batch_rows,
+            metrics.record_batch,
         )
         state.batcher.start()
         state.recorder = Recorder(state.backend.model, state.backend.control_dt)

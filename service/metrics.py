@@ -15,10 +15,22 @@ class Metrics:
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
         r = self.registry
-        self.requests = Counter("bfm_requests_total", "HTTP requests by route and status", ["route", "method", "status"], registry=r)
-        self.latency = Histogram("bfm_request_seconds", "HTTP latency by route (to the last byte)", ["route", "method"], buckets=LATENCY_BUCKETS, registry=r)
-        self.batch_rows = Histogram("bfm_act_batch_rows", "rows per /act forward pass", buckets=BATCH_BUCKETS, registry=r)
-        self.batch_requests = Histogram("bfm_act_batch_requests", "requests per /act forward pass", buckets=BATCH_BUCKETS, registry=r)
+        self.requests = Counter(
+            "bfm_requests_total", "HTTP requests by route and status", ["route", "method", "status"], registry=r
+        )
+        self.latency = Histogram(
+            "bfm_request_seconds",
+            "HTTP latency by route (to the last byte)",
+            ["route", "method"],
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.batch_rows = Histogram(
+            "bfm_act_batch_rows", "rows per /act forward pass", buckets=BATCH_BUCKETS, registry=r
+        )
+        self.batch_requests = Histogram(
+            "bfm_act_batch_requests", "requests per /act forward pass", buckets=BATCH_BUCKETS, registry=r
+        )
         self.rollouts_in_flight = Gauge("bfm_rollouts_in_flight", "rollouts being simulated", registry=r)
         self.rollouts = Counter("bfm_rollouts_total", "rollouts by outcome", ["status"], registry=r)
         self.steps = Counter("bfm_sim_steps_total", "control steps simulated", registry=r)
@@ -51,7 +63,10 @@ class MetricsMiddleware:
             if message["type"] == "http.response.start":
                 status = message["status"]
                 duration_ms = (time.perf_counter() - started) * 1e3
-                message["headers"] = [*message.get("headers", []), (b"server-timing", f"app;dur={duration_ms:.3f}".encode())]
+                message["headers"] = [
+                    *message.get("headers", []),
+                    (b"server-timing", f"app;dur={duration_ms:.3f}".encode()),
+                ]
             await send(message)
 
         try:

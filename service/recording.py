@@ -88,11 +88,16 @@ class Recorder:
         xpos, xquat = self._body_poses(trajectory.qpos)  # computed outside the lock: pure numpy/MuJoCo
         with self._lock:
             recording = RecordingStream(
-                APPLICATION_ID, recording_id=f"rollout-{uuid.uuid4().hex[:12]}", make_default=False, make_thread_default=False
+                APPLICATION_ID,
+                recording_id=f"rollout-{uuid.uuid4().hex[:12]}",
+                make_default=False,
+                make_thread_default=False,
             )
             stream = recording.binary_stream()
             try:
-                rerun_bindings.send_blueprint(self._blueprint_storage(), make_active=True, make_default=True, recording=recording.to_native())
+                rerun_bindings.send_blueprint(
+                    self._blueprint_storage(), make_active=True, make_default=True, recording=recording.to_native()
+                )
                 self._log_static(recording, trajectory)
                 self._log_series(recording, trajectory, xpos, xquat)
                 data = bytes(stream.read(flush=True))
@@ -150,19 +155,32 @@ class Recorder:
         if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
             # MuJoCo's capsule is centred on its frame; rerun's starts at the origin and runs along +z.
             start = pos - _rotate(quat, np.array([0.0, 0.0, size[1]]))
-            return rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[_xyzw(quat)], colors=[color])
+            return rr.Capsules3D(
+                lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[_xyzw(quat)], colors=[color]
+            )
         if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
             return rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], centers=[pos], colors=[color], fill_mode="solid")
         if kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-            return rr.Ellipsoids3D(half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[color], fill_mode="solid")
+            return rr.Ellipsoids3D(
+                half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[color], fill_mode="solid"
+            )
         if kind == mujoco.mjtGeom.mjGEOM_BOX:
-            return rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[color], fill_mode="solid")
+            return rr.Boxes3D(
+                half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[color], fill_mode="solid"
+            )
         if kind == mujoco.mjtGeom.mjGEOM_PLANE:
             half = [size[0] or FLOOR_HALF_SIZE, size[1] or FLOOR_HALF_SIZE, FLOOR_THICKNESS / 2]
-            return rr.Boxes3D(half_sizes=[half], centers=[pos - [0, 0, FLOOR_THICKNESS / 2]], colors=[[90, 110, 130, 255]], fill_mode="solid")
+            return rr.Boxes3D(
+                half_sizes=[half],
+                centers=[pos - [0, 0, FLOOR_THICKNESS / 2]],
+                colors=[[90, 110, 130, 255]],
+                fill_mode="solid",
+            )
         return None  # meshes and others: the suite humanoid has none
 
-    def _log_series(self, recording: RecordingStream, trajectory: Trajectory, xpos: np.ndarray, xquat: np.ndarray) -> None:
+    def _log_series(
+        self, recording: RecordingStream, trajectory: Trajectory, xpos: np.ndarray, xquat: np.ndarray
+    ) -> None:
         steps = len(trajectory.qpos)
         indexes = [
             rr.TimeColumn("step", sequence=np.arange(steps)),
@@ -184,5 +202,12 @@ class Recorder:
         )
         if trajectory.reward is not None:
             reward = np.asarray(trajectory.reward, dtype=np.float64)
-            rr.send_columns("reward/step", indexes=indexes, columns=rr.Scalars.columns(scalars=reward), recording=recording)
-            rr.send_columns("reward/return", indexes=indexes, columns=rr.Scalars.columns(scalars=np.cumsum(reward)), recording=recording)
+            rr.send_columns(
+                "reward/step", indexes=indexes, columns=rr.Scalars.columns(scalars=reward), recording=recording
+            )
+            rr.send_columns(
+                "reward/return",
+                indexes=indexes,
+                columns=rr.Scalars.columns(scalars=np.cumsum(reward)),
+                recording=recording,
+            )

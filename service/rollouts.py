@@ -21,7 +21,6 @@ import torch
 
 import sim
 from model import BFM
-
 from service.deps import to_numpy
 from service.errors import ServiceError
 from service.metrics import Metrics
@@ -97,7 +96,9 @@ def simulate(model: BFM, backend: Any, plan: RolloutPlan, sink: FrameSink, cance
             if cancelled.is_set():
                 status = "cancelled"
                 break
-            action = to_numpy(model.act(obs, plan.z[t : t + 1] if per_step else plan.z, mean=plan.mean, generator=generator)[0])
+            action = to_numpy(
+                model.act(obs, plan.z[t : t + 1] if per_step else plan.z, mean=plan.mean, generator=generator)[0]
+            )
             obs = backend.step(action)
             steps += 1
             reward = None if plan.score is None else float(plan.score(backend.features())[0])
@@ -152,7 +153,9 @@ class RolloutPool:
             return self._executor.submit(self._run, job)
         except RuntimeError:  # shutting down
             self._release()
-            raise ServiceError(503, "the server is shutting down", headers={"Retry-After": str(self.retry_after_s)}) from None
+            raise ServiceError(
+                503, "the server is shutting down", headers={"Retry-After": str(self.retry_after_s)}
+            ) from None
 
     def _run(self, job: Callable[[Any], Any]) -> Any:
         try:
@@ -187,4 +190,6 @@ class TrajectoryRecorder:
 
     def trajectory(self, task: dict, summary: dict) -> Trajectory:
         n = self.count
-        return Trajectory(self.qpos[:n], self.action[:n], None if self.reward is None else self.reward[:n], task, summary)
+        return Trajectory(
+            self.qpos[:n], self.action[:n], None if self.reward is None else self.reward[:n], task, summary
+        )

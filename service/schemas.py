@@ -33,7 +33,7 @@ def _to_array(value: Any, ranks: tuple[int, ...]) -> np.ndarray:
         except (ValueError, TypeError):
             raise ValueError("expected a rectangular array of numbers (rows of equal length)") from None
     else:
-        raise ValueError(f"expected an array of numbers, got {type(value).__name__}")
+        raise ValueError(f"expected an array of numbers, got {type(value).__name__}")  # noqa: TRY004 (pydantic: 422)
     if array.dtype.kind not in "iuf":
         raise ValueError(f"expected numbers, got {'booleans' if array.dtype.kind == 'b' else 'non-numeric values'}")
     if array.ndim not in ranks:
@@ -42,7 +42,9 @@ def _to_array(value: Any, ranks: tuple[int, ...]) -> np.ndarray:
     if array.shape[0] == 0 or array.size == 0:
         raise ValueError(f"expected at least one value per row and one row, got shape {list(array.shape)}")
     if array.shape[0] > HARD_MAX_ROWS or (array.ndim == 2 and array.shape[1] > HARD_MAX_WIDTH):
-        raise ValueError(f"array of shape {list(array.shape)} is beyond the hard caps ({HARD_MAX_ROWS} x {HARD_MAX_WIDTH})")
+        raise ValueError(
+            f"array of shape {list(array.shape)} is beyond the hard caps ({HARD_MAX_ROWS} x {HARD_MAX_WIDTH})"
+        )
     with np.errstate(over="ignore"):  # beyond float32 range becomes inf, refused just below
         array = np.ascontiguousarray(array, dtype=np.float32)
     if not np.isfinite(array).all():

@@ -29,7 +29,15 @@ class APIKeyMiddleware:
             await send({"type": "websocket.close", "code": POLICY_VIOLATION, "reason": "missing or wrong X-API-Key"})
             return
         body = json.dumps({"detail": "missing or wrong API key: send it in the X-API-Key header"}).encode()
-        await send({"type": "http.response.start", "status": 401, "headers": [
-            (b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-            (b"www-authenticate", b"X-API-Key")]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 401,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                    (b"www-authenticate", b"X-API-Key"),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body})

@@ -17,7 +17,10 @@ class Settings(BaseSettings):
     checkpoint: Path = Field(Path("checkpoints/default"), description="checkpoint folder to serve")
     device: str = Field("cpu", description="torch device for the model")
     torch_threads: int = Field(
-        1, ge=1, le=256, description="torch intra-op threads while serving; small batches run fastest on one, "
+        1,
+        ge=1,
+        le=256,
+        description="torch intra-op threads while serving; small batches run fastest on one, "
         "and the compute thread and rollout workers already run in parallel",
     )
     host: str = Field("127.0.0.1", description="bind address; loopback unless you mean to expose the server")

@@ -10,10 +10,10 @@ import asyncio
 import hashlib
 import logging
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any, TypeVar
 
 import mujoco
@@ -23,7 +23,6 @@ import torch
 import model as bfm
 import sim
 from model.checkpoint import WEIGHTS_FILE
-
 from service.errors import bad_input
 from service.settings import Settings
 
@@ -101,7 +100,10 @@ def load_state(settings: Settings) -> ServiceState:
     state = ServiceState(settings, model, backend, buffer, _sha256(Path(path) / WEIGHTS_FILE))
     log.info(
         "loaded %s (z_dim %d, buffer %d states) in %.1f s",
-        path, model.z_dim, 0 if buffer is None else len(buffer), time.perf_counter() - started,
+        path,
+        model.z_dim,
+        0 if buffer is None else len(buffer),
+        time.perf_counter() - started,
     )
     return state
 

@@ -26,7 +26,9 @@ class InferredZ:
     source: str | None = None
 
 
-def _from_weights(state: ServiceState, embeddings: torch.Tensor, reward: np.ndarray, how: RewardInference) -> np.ndarray:
+def _from_weights(
+    state: ServiceState, embeddings: torch.Tensor, reward: np.ndarray, how: RewardInference
+) -> np.ndarray:
     model, method = state.model, how.resolved_method
     if method == "lstsq":
         z = model.infer_reward_lstsq_from_embeddings(embeddings, reward, ridge=how.ridge)
@@ -40,7 +42,9 @@ def reward_from_samples(state: ServiceState, samples: RewardSamples, how: Reward
     next_obs = check_width(samples.next_obs, model.obs_dim, "samples.next_obs")
     check_rows(next_obs, state.settings.max_samples, "samples.next_obs")
     if samples.reward.shape[0] != next_obs.shape[0]:
-        raise bad_input(f"samples.reward: expected {next_obs.shape[0]} values (one per next_obs row), got {samples.reward.shape[0]}")
+        raise bad_input(
+            f"samples.reward: expected {next_obs.shape[0]} values (one per next_obs row), got {samples.reward.shape[0]}"
+        )
     if how.resolved_method == "lstsq":
         z = model.infer_reward_lstsq(next_obs, samples.reward, ridge=how.ridge)
     else:
@@ -89,7 +93,9 @@ def goal(state: ServiceState, request: GoalRequest) -> InferredZ:
     return InferredZ(z[0] if obs.ndim == 1 else z, "goal")
 
 
-def tracking_observations(state: ServiceState, request: TrackingRequest) -> tuple[np.ndarray, "library.motions.Clip | None"]:
+def tracking_observations(
+    state: ServiceState, request: TrackingRequest
+) -> tuple[np.ndarray, library.motions.Clip | None]:
     """The target observations, one per control step, and the clip resampled to the control rate (if any)."""
     backend, limit = state.backend, state.settings.max_clip_frames
     if request.obs is not None:

@@ -65,7 +65,9 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
     backend = sim.make_backend(TINY_BACKEND)
     buffer = collect_buffer(backend, TINY_BUFFER_STATES)
     # Normaliser statistics of the buffer's observations, as training would leave them.
-    obs = torch.from_numpy(backend.observations_from_states(buffer["qpos"].astype(np.float64), buffer["qvel"].astype(np.float64)))
+    obs = torch.from_numpy(
+        backend.observations_from_states(buffer["qpos"].astype(np.float64), buffer["qvel"].astype(np.float64))
+    )
     networks._obs_normalizer.running_mean.copy_(obs.mean(0))
     networks._obs_normalizer.running_var.copy_(obs.var(0) + 1e-3)
     model.BFM(config, networks, {"backend": backend.spec(), "note": "tiny synthetic test checkpoint"}).save(folder)

@@ -53,7 +53,9 @@ def _q_values(state: ServiceState, body: ValueRequest) -> np.ndarray | float:
     return float(q[0]) if obs.ndim == 1 else q
 
 
-@router.post("/value", response_model=ValueResponse, summary="Q(s, a; z_policy, z_reward) to rank behaviours for a task")
+@router.post(
+    "/value", response_model=ValueResponse, summary="Q(s, a; z_policy, z_reward) to rank behaviours for a task"
+)
 async def value(request: Request, body: ValueRequest, state: State):
     return respond(request, {"q": await state.run(_q_values, state, body)})
 

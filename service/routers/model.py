@@ -7,7 +7,6 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request
 
 import sim
-
 from service import library
 from service.deps import get_state
 from service.schemas import ModelInfo
@@ -26,7 +25,11 @@ def model_info(state: ServiceState) -> dict:
         "seq_length": model.seq_length,
         "backend": state.backend.spec(),
         "control_dt": state.backend.control_dt,
-        "checkpoint": {"name": state.checkpoint_name, "path": str(settings.checkpoint), "sha256": state.checkpoint_sha256},
+        "checkpoint": {
+            "name": state.checkpoint_name,
+            "path": str(settings.checkpoint),
+            "sha256": state.checkpoint_sha256,
+        },
         "inference_buffer_size": 0 if state.buffer is None else len(state.buffer),
         "rewards": sim.reward_names(),
         "reward_details": sim.describe_rewards(),

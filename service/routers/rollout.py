@@ -41,7 +41,11 @@ def _init(state: ServiceState, body: RolloutRequest, clip: Any) -> Any:
         return library.pose(init.pose)
     backend = state.backend
     qpos = check_width(init.qpos, backend.nq, "init.qpos").astype(np.float64)
-    qvel = np.zeros(backend.nv) if init.qvel is None else check_width(init.qvel, backend.nv, "init.qvel").astype(np.float64)
+    qvel = (
+        np.zeros(backend.nv)
+        if init.qvel is None
+        else check_width(init.qvel, backend.nv, "init.qvel").astype(np.float64)
+    )
     return (qpos, qvel)
 
 
@@ -54,8 +58,13 @@ def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
         if body.z.ndim == 2 and len(z) > 1:
             default_steps = len(z)
     elif body.reward is not None:
-        inferred = tasks.reward_from_spec(state, body.reward, RewardInference(weighted=body.weighted, method=body.method))
-        z, task = inferred.z[None], {"reward": body.reward, "method": inferred.method, "num_samples": inferred.num_samples}
+        inferred = tasks.reward_from_spec(
+            state, body.reward, RewardInference(weighted=body.weighted, method=body.method)
+        )
+        z, task = (
+            inferred.z[None],
+            {"reward": body.reward, "method": inferred.method, "num_samples": inferred.num_samples},
+        )
     elif body.goal is not None:
         z = np.atleast_2d(tasks.goal(state, body.goal).z)
         task = {"goal": body.goal.model_dump(exclude_none=True)} if body.goal.pose else {"goal": "given"}
@@ -70,7 +79,12 @@ def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
     if len(z) > 1 and steps > len(z):
         raise bad_input(f"steps: {steps} asked but only {len(z)} per-step z rows")
     spec = body.score if body.score is not None else body.reward
-    task |= {"steps": steps, "seed": body.seed, "init": body.init if isinstance(body.init, str) else "given", "mean": body.mean}
+    task |= {
+        "steps": steps,
+        "seed": body.seed,
+        "init": body.init if isinstance(body.init, str) else "given",
+        "mean": body.mean,
+    }
     if body.score is not None:
         task["score"] = body.score
     return RolloutPlan(
@@ -92,8 +106,15 @@ def _finish(state: ServiceState, summary: dict) -> dict:
 
 def _failed(error: Exception) -> dict:
     log.exception("rollout failed", exc_info=error)
-    return {"type": "summary", "steps": 0, "return": None, "wall_time_s": 0.0, "steps_per_s": 0.0,
-            "status": "error", "detail": "internal error; the server log has the details"}
+    return {
+        "type": "summary",
+        "steps": 0,
+        "return": None,
+        "wall_time_s": 0.0,
+        "steps_per_s": 0.0,
+        "status": "error",
+        "detail": "internal error; the server log has the details",
+    }
 
 
 def _streamed(request: Request, state: ServiceState, plan: RolloutPlan) -> StreamingResponse:
@@ -111,7 +132,7 @@ def _streamed(request: Request, state: ServiceState, plan: RolloutPlan) -> Strea
     def job(backend: Any) -> None:
         try:
             summary = _finish(state, simulate(state.model, backend, plan, sink, channel.cancelled))
-        except Exception as error:  # a bug: still end the stream cleanly
+        except Exception as error:  # noqa: BLE001 (a bug: still end the stream cleanly)
             summary = _failed(error)
         channel.close((encode(summary), True))
 
@@ -159,8 +180,12 @@ async def _recorded(request: Request, state: ServiceState, plan: RolloutPlan) ->
 @router.post(
     "/rollout",
     summary="Run a rollout server-side: JSON Lines frames + summary, or a .rrd recording",
-    responses={200: {"description": "frames then a summary line, or the .rrd file",
-                     "content": {JSONL: {}, codec.MSGPACK: {}, RRD: {}}}},
+    responses={
+        200: {
+            "description": "frames then a summary line, or the .rrd file",
+            "content": {JSONL: {}, codec.MSGPACK: {}, RRD: {}},
+        }
+    },
     response_class=StreamingResponse,
 )
 async def rollout(request: Request, body: RolloutRequest, state: State):

@@ -31,7 +31,7 @@ class RunningServer:
         text = client.get(f"{self.url}/metrics").text
         any_labels = r"(?:\{[^}]*\})?"
         pattern = "^" + re.escape(name) + (re.escape(labels) if labels else any_labels) + r" ([0-9.e+-]+)$"
-        return sum(float(m.group(1)) for m in re.finditer(pattern, text, re.M))
+        return sum(float(m.group(1)) for m in re.finditer(pattern, text, re.MULTILINE))
 
 
 def free_port() -> int:
@@ -42,7 +42,9 @@ def free_port() -> int:
 
 def serve(settings: Settings) -> Iterator[RunningServer]:
     app = create_app(settings)
-    config = uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning", ws_max_size=settings.max_body_bytes)
+    config = uvicorn.Config(
+        app, host="127.0.0.1", port=settings.port, log_level="warning", ws_max_size=settings.max_body_bytes
+    )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name=f"uvicorn-{settings.port}", daemon=True)
     thread.start()
@@ -61,7 +63,9 @@ def serve(settings: Settings) -> Iterator[RunningServer]:
 @pytest.fixture(scope="session")
 def server(tiny_checkpoint) -> Iterator[RunningServer]:
     """The default configuration (no API key), with limits small enough for fast fuzzing."""
-    settings = Settings(checkpoint=tiny_checkpoint, port=free_port(), max_steps=300, rollout_workers=2, act_batch_window_ms=2.0)
+    settings = Settings(
+        checkpoint=tiny_checkpoint, port=free_port(), max_steps=300, rollout_workers=2, act_batch_window_ms=2.0
+    )
     yield from serve(settings)
 
 
@@ -69,8 +73,14 @@ def server(tiny_checkpoint) -> Iterator[RunningServer]:
 def strict_server(tiny_checkpoint) -> Iterator[RunningServer]:
     """API key, a small body cap, one rollout worker and a long batching window (deterministic batching)."""
     settings = Settings(
-        checkpoint=tiny_checkpoint, port=free_port(), api_key=API_KEY, max_body_bytes=64 * 1024,
-        rollout_workers=1, act_batch_window_ms=100.0, max_steps=5000, retry_after_s=2,
+        checkpoint=tiny_checkpoint,
+        port=free_port(),
+        api_key=API_KEY,
+        max_body_bytes=64 * 1024,
+        rollout_workers=1,
+        act_batch_window_ms=100.0,
+        max_steps=5000,
+        retry_after_s=2,
     )
     yield from serve(settings)
 

@@ -8,7 +8,9 @@ from bfm_client import codec
 
 
 def post_msgpack(client: httpx.Client, path: str, body: dict) -> httpx.Response:
-    return client.post(path, content=codec.packb(body), headers={"content-type": codec.MSGPACK, "accept": codec.MSGPACK})
+    return client.post(
+        path, content=codec.packb(body), headers={"content-type": codec.MSGPACK, "accept": codec.MSGPACK}
+    )
 
 
 def f32(rows: int, cols: int, seed: int = 0) -> np.ndarray:

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 from bfm_client import codec
+from service_helpers import f32, post_msgpack
 from websockets.sync.client import connect
 
 import sim
 from sim import motions
-from service_helpers import f32, post_msgpack
 
 OBS, ACTION, Z = 67, 21, 16
 
@@ -52,7 +52,9 @@ def test_reward_from_samples_equals_model(client, bfm, method):
         expected = bfm.infer_reward(next_obs, reward, weighted=method == "weighted")
     np.testing.assert_array_equal(as_f32(answer.json()["z"]), expected.numpy())
     assert answer.json()["num_samples"] == 50 and answer.json()["method"] == method
-    packed = post_msgpack(client, "/infer/reward", {"samples": {"next_obs": next_obs, "reward": reward}, "method": method})
+    packed = post_msgpack(
+        client, "/infer/reward", {"samples": {"next_obs": next_obs, "reward": reward}, "method": method}
+    )
     z = codec.unpackb(packed.content)["z"]
     assert z.dtype == np.float32
     np.testing.assert_array_equal(z, expected.numpy())
@@ -88,7 +90,9 @@ def test_reward_subset_is_reproducible(client, bfm, tiny_checkpoint):
     first, second = (client.post("/infer/reward", json=body).json() for _ in range(2))
     assert first == second and first["num_samples"] == 100
     rows = np.sort(np.random.default_rng(3).choice(300, 100, replace=False))
-    np.testing.assert_allclose(as_f32(first["z"]), _buffer_reference(tiny_checkpoint, bfm, {"name": "stand"}, rows), atol=1e-5)
+    np.testing.assert_allclose(
+        as_f32(first["z"]), _buffer_reference(tiny_checkpoint, bfm, {"name": "stand"}, rows), atol=1e-5
+    )
 
 
 def test_goal_from_pose_qpos_and_obs(client, bfm):
@@ -115,7 +119,9 @@ def test_tracking_from_clip_qpos_and_obs(client, bfm):
     from_qpos = post_msgpack(client, "/infer/tracking", {"qpos": raw.qpos.astype(np.float32), "fps": raw.fps})
     assert codec.unpackb(from_qpos.content)["z"].shape == expected.shape
     obs = f32(20, OBS, 5)
-    np.testing.assert_array_equal(as_f32(client.post("/infer/tracking", json={"obs": obs.tolist()}).json()["z"]), bfm.infer_tracking(obs).numpy())
+    np.testing.assert_array_equal(
+        as_f32(client.post("/infer/tracking", json={"obs": obs.tolist()}).json()["z"]), bfm.infer_tracking(obs).numpy()
+    )
 
 
 def test_act_equals_model(client, bfm):
@@ -133,7 +139,10 @@ def test_act_equals_model(client, bfm):
 
 def test_value_equals_model(client, bfm):
     obs, action = f32(4, OBS, 7), np.clip(f32(4, ACTION, 8), -1, 1)
-    zp, zr = bfm.sample_z(4, torch.Generator().manual_seed(2)).numpy(), bfm.sample_z(1, torch.Generator().manual_seed(3)).numpy()
+    zp, zr = (
+        bfm.sample_z(4, torch.Generator().manual_seed(2)).numpy(),
+        bfm.sample_z(1, torch.Generator().manual_seed(3)).numpy(),
+    )
     body = {"obs": obs.tolist(), "action": action.tolist(), "z_policy": zp.tolist(), "z_reward": zr[0].tolist()}
     q = client.post("/value", json=body).json()["q"]
     np.testing.assert_array_equal(as_f32(q), bfm.q_value(obs, action, zp, zr).numpy())
@@ -164,7 +173,18 @@ def test_websocket_stream_json_and_msgpack(server, bfm):
 
 def test_openapi_and_docs(client):
     schema = client.get("/openapi.json").json()
-    for path in ("/healthz", "/readyz", "/metrics", "/model", "/infer/reward", "/infer/goal", "/infer/tracking", "/act", "/value", "/rollout"):
+    for path in (
+        "/healthz",
+        "/readyz",
+        "/metrics",
+        "/model",
+        "/infer/reward",
+        "/infer/goal",
+        "/infer/tracking",
+        "/act",
+        "/value",
+        "/rollout",
+    ):
         assert path in schema["paths"], path
     assert client.get("/docs").status_code == 200
 
@@ -173,5 +193,10 @@ def test_metrics_report_routes_batches_and_steps(client, server):
     client.post("/act", json={"obs": [0.0] * OBS, "z": [1.0] * Z})
     text = client.get("/metrics").text
     assert 'bfm_requests_total{method="POST",route="/act",status="200"}' in text
-    for name in ("bfm_request_seconds_bucket", "bfm_act_batch_rows_bucket", "bfm_rollouts_in_flight", "bfm_sim_steps_total"):
+    for name in (
+        "bfm_request_seconds_bucket",
+        "bfm_act_batch_rows_bucket",
+        "bfm_rollouts_in_flight",
+        "bfm_sim_steps_total",
+    ):
         assert name in text

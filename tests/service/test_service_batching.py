@@ -7,7 +7,6 @@ import threading
 import httpx
 import numpy as np
 import torch
-
 from service_helpers import f32
 
 
@@ -47,10 +46,15 @@ def test_batcher_splits_rows_in_process(bfm):
     seen: list[tuple[int, int]] = []
 
     async def main() -> list[np.ndarray]:
-        batcher = ActBatcher(bfm, ThreadPoolExecutor(1), window_s=0.05, max_rows=1000, on_batch=lambda r, n: seen.append((r, n)))
+        batcher = ActBatcher(
+            bfm, ThreadPoolExecutor(1), window_s=0.05, max_rows=1000, on_batch=lambda r, n: seen.append((r, n))
+        )
         batcher.start()
         try:
-            inputs = [(f32(n, 67, n), bfm.sample_z(1 if n % 2 else n, torch.Generator().manual_seed(n)).numpy()) for n in (1, 2, 3, 4)]
+            inputs = [
+                (f32(n, 67, n), bfm.sample_z(1 if n % 2 else n, torch.Generator().manual_seed(n)).numpy())
+                for n in (1, 2, 3, 4)
+            ]
             results = await asyncio.gather(*(batcher.act(o, z, True) for o, z in inputs))
             for (o, z), action in zip(inputs, results):
                 np.testing.assert_allclose(action, bfm.act(o, z).numpy(), atol=1e-6)

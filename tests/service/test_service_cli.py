@@ -13,14 +13,15 @@ from pathlib import Path
 
 import httpx
 import pytest
-
 from conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def run_service(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "service", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "service", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, check=False
+    )
 
 
 def broken_copies(tiny_checkpoint: Path, tmp: Path) -> dict[str, Path]:
@@ -41,7 +42,9 @@ def broken_copies(tiny_checkpoint: Path, tmp: Path) -> dict[str, Path]:
 
     import model
 
-    model.save_inference_buffer(bad_buffer, {"qpos": np.zeros((3, 5), np.float32), "qvel": np.zeros((3, 27), np.float32)})
+    model.save_inference_buffer(
+        bad_buffer, {"qpos": np.zeros((3, 5), np.float32), "qvel": np.zeros((3, 27), np.float32)}
+    )
     cases["bad_buffer"] = bad_buffer
     public = tmp / "public"  # the public Meta Motivo layout: no metadata, so the HumEnv backend
     shutil.copytree(tiny_checkpoint, public)
@@ -76,8 +79,22 @@ def test_python_m_service_serves_on_loopback(tiny_checkpoint):
     port = free_port()
     env = {**os.environ, "BFM_MAX_STEPS": "7"}
     process = subprocess.Popen(
-        [sys.executable, "-m", "service", "--checkpoint", str(tiny_checkpoint), "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "service",
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         deadline = time.monotonic() + 60

@@ -7,10 +7,9 @@ import json
 import numpy as np
 import pytest
 from bfm_client import codec
+from service_helpers import post_msgpack
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
-
-from service_helpers import post_msgpack
 
 Z = [1.0] * 16
 OBS = [0.0] * 67
@@ -114,29 +113,34 @@ def test_oversized_bodies_are_413(strict_client):
     big = {"samples": {"next_obs": [[0.5] * 67] * 2000, "reward": [1.0] * 2000}}
     answer = strict_client.post("/infer/reward", json=big)
     assert answer.status_code == 413, answer.text
-    packed = strict_client.post("/infer/reward", content=codec.packb({"samples": {
-        "next_obs": np.zeros((2000, 67), np.float32), "reward": np.ones(2000, np.float32)}}),
-        headers={"content-type": codec.MSGPACK})
+    packed = strict_client.post(
+        "/infer/reward",
+        content=codec.packb(
+            {"samples": {"next_obs": np.zeros((2000, 67), np.float32), "reward": np.ones(2000, np.float32)}}
+        ),
+        headers={"content-type": codec.MSGPACK},
+    )
     assert packed.status_code == 413
 
 
 def test_without_an_inference_buffer_reward_by_name_is_a_clear_4xx(tiny_checkpoint, tmp_path):
     import shutil
 
-    from fastapi.testclient import TestClient
+    import httpx
+    from conftest import free_port, serve
 
-    from service.main import create_app
     from service.settings import Settings
 
     folder = tmp_path / "no_buffer"
     shutil.copytree(tiny_checkpoint, folder)
     (folder / "inference_buffer.safetensors").unlink()
-    with TestClient(create_app(Settings(checkpoint=folder))) as client:
-        answer = client.post("/infer/reward", json={"reward": "walk"})
-        assert answer.status_code == 422 and "no inference buffer" in answer.json()["detail"]
-        assert client.get("/model").json()["inference_buffer_size"] == 0
-        samples = {"samples": {"next_obs": [OBS, OBS], "reward": [0.0, 1.0]}}
-        assert client.post("/infer/reward", json=samples).status_code == 200
+    for server in serve(Settings(checkpoint=folder, port=free_port())):
+        with httpx.Client(base_url=server.url) as client:
+            answer = client.post("/infer/reward", json={"reward": "walk"})
+            assert answer.status_code == 422 and "no inference buffer" in answer.json()["detail"]
+            assert client.get("/model").json()["inference_buffer_size"] == 0
+            samples = {"samples": {"next_obs": [OBS, OBS], "reward": [0.0, 1.0]}}
+            assert client.post("/infer/reward", json=samples).status_code == 200
 
 
 def test_a_bug_is_a_json_500_without_traceback_and_the_connection_survives(client, monkeypatch):

@@ -26,7 +26,8 @@ def thread_names() -> list[str]:
     names = []
     for task in os.listdir("/proc/self/task"):
         try:
-            names.append(open(f"/proc/self/task/{task}/comm").read().strip())
+            with open(f"/proc/self/task/{task}/comm") as comm:
+                names.append(comm.read().strip())
         except OSError:
             pass
     return sorted(names)
@@ -37,7 +38,11 @@ def _act_json(c: httpx.Client) -> bool:
 
 
 def _act_msgpack(c: httpx.Client) -> bool:
-    answer = c.post("/act", content=codec.packb({"obs": OBS, "z": Z}), headers={"content-type": codec.MSGPACK, "accept": codec.MSGPACK})
+    answer = c.post(
+        "/act",
+        content=codec.packb({"obs": OBS, "z": Z}),
+        headers={"content-type": codec.MSGPACK, "accept": codec.MSGPACK},
+    )
     return answer.status_code == 200 and codec.unpackb(answer.content)["action"].shape == (4, 21)
 
 
@@ -69,7 +74,7 @@ def run_load(url: str, duration: float) -> tuple[int, list[str]]:
                     else:
                         ok = (_act_json if kind % 2 else _act_msgpack)(c)
                 except httpx.HTTPError as error:
-                    ok, n = False, n
+                    ok = False
                     with lock:
                         errors.append(f"client {kind}: {error!r}")
                 with lock:

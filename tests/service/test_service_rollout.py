@@ -51,9 +51,13 @@ def test_rollout_matches_the_same_loop_in_process(client, bfm):
 
 
 def test_rollout_task_forms(client):
-    for task in ({"goal": {"pose": "t_pose"}}, {"tracking": {"clip": "squat"}, "steps": 12},
-                 {"z": [Z] * 5, "score": "stand"}, {"reward": "walk", "method": "lstsq", "init": "fall", "steps": 5},
-                 {"z": Z, "init": {"pose": "crouch"}, "steps": 5, "mean": False, "seed": 2}):
+    for task in (
+        {"goal": {"pose": "t_pose"}},
+        {"tracking": {"clip": "squat"}, "steps": 12},
+        {"z": [Z] * 5, "score": "stand"},
+        {"reward": "walk", "method": "lstsq", "init": "fall", "steps": 5},
+        {"z": Z, "init": {"pose": "crouch"}, "steps": 5, "mean": False, "seed": 2},
+    ):
         answer = client.post("/rollout", json=task)
         assert answer.status_code == 200, (task, answer.text)
         frames, summary = frames_and_summary(answer)
@@ -65,7 +69,9 @@ def test_rollout_task_forms(client):
 def test_rollout_in_msgpack_is_a_stream_of_messages(client):
     answer = client.post("/rollout", json={"z": Z, "steps": 7}, headers={"accept": codec.MSGPACK})
     assert answer.headers["content-type"] == codec.MSGPACK
-    unpacker = msgpack.Unpacker(raw=False, object_hook=lambda o: codec.unpackb(codec.packb(o)) if "__ndarray__" in o else o)
+    unpacker = msgpack.Unpacker(
+        raw=False, object_hook=lambda o: codec.unpackb(codec.packb(o)) if "__ndarray__" in o else o
+    )
     unpacker.feed(answer.content)
     items = list(unpacker)
     assert len(items) == 8 and items[-1]["type"] == "summary"
@@ -82,9 +88,13 @@ def test_rrd_rollout_passes_rerun_verify(client, tmp_path):
     assert answer.status_code == 200 and answer.headers["content-type"] == "application/octet-stream"
     file = tmp_path / "rollout.rrd"
     file.write_bytes(answer.content)
-    result = subprocess.run([*_rerun(), "rrd", "verify", str(file)], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [*_rerun(), "rrd", "verify", str(file)], capture_output=True, text=True, timeout=60, check=False
+    )
     assert result.returncode == 0, result.stdout + result.stderr
-    printed = subprocess.run([*_rerun(), "rrd", "stats", str(file)], capture_output=True, text=True, timeout=60)
+    printed = subprocess.run(
+        [*_rerun(), "rrd", "stats", str(file)], capture_output=True, text=True, timeout=60, check=False
+    )
     from rerun.chunk import RrdReader
 
     reader = RrdReader(file)

@@ -81,6 +81,8 @@ class CatchAllMiddleware:
 
         try:
             await self.app(scope, receive, tracking_send)
+        except HTTPException:
+            raise  # an answer on its way (e.g. a 413 raised from the body read), not a bug
         except Exception:
             log.exception("unexpected error on %s %s", scope.get("method"), scope.get("path"))
             if not started:  # once a stream has begun, the most we can do is end it

@@ -14,7 +14,7 @@ from service.recording import Recorder
 from service.rollouts import RolloutPool
 from service.routers import act, health, infer, model, rollout
 from service.schemas import ErrorResponse
-from service.security import APIKeyMiddleware
+from service.security import APIKeyMiddleware, BodyLimitMiddleware
 from service.settings import Settings, get_settings
 from service.state import ServiceState, load_state
 
@@ -71,7 +71,6 @@ def create_app(settings: Settings | None = None, preloaded: ServiceState | None 
         version="0.1.0",
         lifespan=lifespan,
         responses=ERRORS,
-        max_body_size=settings.max_body_bytes,
     )
     app.state.settings = settings
     app.state.metrics = metrics
@@ -82,5 +81,6 @@ def create_app(settings: Settings | None = None, preloaded: ServiceState | None 
     app.add_middleware(CatchAllMiddleware)  # innermost: errors become 500s before metrics count them
     if settings.api_key is not None:
         app.add_middleware(APIKeyMiddleware, api_key=settings.api_key.get_secret_value())
+    app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     return app

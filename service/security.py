@@ -1,15 +1,23 @@
-"""The optional API key: an X-API-Key header compared in constant time, on every route but health."""
+"""Request-level safety: the optional API key (constant-time, every route but health) and the body size cap."""
 
 from __future__ import annotations
 
 import hmac
 import json
 
-from starlette.types import ASGIApp, Receive, Scope, Send
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 HEADER = b"x-api-key"
 OPEN_PATHS = frozenset({"/healthz", "/readyz"})
 POLICY_VIOLATION = 1008  # WebSocket close code
+
+
+async def _send_json(send: Send, status: int, detail: str, extra_headers: tuple = ()) -> None:
+    body = json.dumps({"detail": detail}).encode()
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), *extra_headers]
+    await send({"type": "http.response.start", "status": status, "headers": headers})
+    await send({"type": "http.response.body", "body": body})
 
 
 class APIKeyMiddleware:
@@ -28,16 +36,37 @@ class APIKeyMiddleware:
         if scope["type"] == "websocket":
             await send({"type": "websocket.close", "code": POLICY_VIOLATION, "reason": "missing or wrong X-API-Key"})
             return
-        body = json.dumps({"detail": "missing or wrong API key: send it in the X-API-Key header"}).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 401,
-                "headers": [
-                    (b"content-type", b"application/json"),
-                    (b"content-length", str(len(body)).encode()),
-                    (b"www-authenticate", b"X-API-Key"),
-                ],
-            }
-        )
-        await send({"type": "http.response.body", "body": body})
+        detail = "missing or wrong API key: send it in the X-API-Key header"
+        await _send_json(send, 401, detail, ((b"www-authenticate", b"X-API-Key"),))
+
+
+class BodyLimitMiddleware:
+    """413 for a body over `limit` bytes: at once from Content-Length, or as soon as a chunked body passes it.
+
+    (Starlette's own limiter answers in plain text; every error of this API is JSON.)
+    """
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app = app
+        self.limit = limit
+        self.detail = f"request body over {limit} bytes (the server's max_body_bytes): send fewer rows per request"
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        length = dict(scope.get("headers", [])).get(b"content-length")
+        if length is not None and length.isdigit() and int(length) > self.limit:
+            await _send_json(send, 413, self.detail)
+            return
+        received = 0
+
+        async def limited_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > self.limit:
+                raise HTTPException(413, self.detail)  # FastAPI re-raises it from its body read: a JSON 413
+            return message
+
+        await self.app(scope, limited_receive, send)

@@ -112,15 +112,20 @@ def test_websocket_needs_the_api_key(strict_server):
 def test_oversized_bodies_are_413(strict_client):
     big = {"samples": {"next_obs": [[0.5] * 67] * 2000, "reward": [1.0] * 2000}}
     answer = strict_client.post("/infer/reward", json=big)
-    assert answer.status_code == 413, answer.text
-    packed = strict_client.post(
-        "/infer/reward",
-        content=codec.packb(
-            {"samples": {"next_obs": np.zeros((2000, 67), np.float32), "reward": np.ones(2000, np.float32)}}
-        ),
-        headers={"content-type": codec.MSGPACK},
-    )
-    assert packed.status_code == 413
+    assert answer.status_code == 413 and "max_body_bytes" in answer.json()["detail"]
+    arrays = {"samples": {"next_obs": np.zeros((2000, 67), np.float32), "reward": np.ones(2000, np.float32)}}
+    packed = strict_client.post("/infer/reward", content=codec.packb(arrays), headers={"content-type": codec.MSGPACK})
+    assert packed.status_code == 413 and "65536 bytes" in packed.json()["detail"]
+
+    def chunked():  # no Content-Length: the cap is enforced while the body arrives
+        yield b'{"obs": ['
+        for _ in range(20_000):
+            yield b"0.5,"
+        yield b'0], "z": [1]}'
+
+    answer = strict_client.post("/act", content=chunked(), headers={"content-type": "application/json"})
+    assert answer.status_code == 413 and answer.headers["content-type"] == "application/json"
+    assert strict_client.get("/healthz").status_code == 200
 
 
 def test_without_an_inference_buffer_reward_by_name_is_a_clear_4xx(tiny_checkpoint, tmp_path):

@@ -54,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
         "port": settings.port,
         "log_level": log_level,
         "ws_max_size": settings.max_body_bytes,
+        # Without a bound, a client that stops reading a rollout stream would hold shutdown forever.
+        "timeout_graceful_shutdown": settings.graceful_shutdown_s,
     }
     if settings.workers > 1:
         # Worker processes build their own app (and model) from the environment: hand them the flags there.

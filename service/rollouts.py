@@ -132,6 +132,7 @@ class RolloutPool:
         self._local = threading.local()
         self._lock = threading.Lock()
         self._in_flight = 0
+        self._active: set[threading.Event] = set()  # cancel events of running rollouts, for close()
 
     @property
     def in_flight(self) -> int:
@@ -142,33 +143,39 @@ class RolloutPool:
             self._local.backend = sim.make_backend(self.backend_spec)
         return self._local.backend
 
-    def submit(self, job: Callable[[Any], Any]) -> Future:
-        """Run `job(backend)` on a free worker, or raise PoolFull at once."""
+    def submit(self, job: Callable[[Any], Any], cancelled: threading.Event) -> Future:
+        """Run `job(backend)` on a free worker, or raise PoolFull at once; `cancelled` is the job's stop flag."""
         with self._lock:
             if self._in_flight >= self.size:
                 raise PoolFull(self.retry_after_s)
             self._in_flight += 1
+            self._active.add(cancelled)
         self.metrics.rollouts_in_flight.inc()
         try:
-            return self._executor.submit(self._run, job)
+            return self._executor.submit(self._run, job, cancelled)
         except RuntimeError:  # shutting down
-            self._release()
+            self._release(cancelled)
             raise ServiceError(
                 503, "the server is shutting down", headers={"Retry-After": str(self.retry_after_s)}
             ) from None
 
-    def _run(self, job: Callable[[Any], Any]) -> Any:
+    def _run(self, job: Callable[[Any], Any], cancelled: threading.Event) -> Any:
         try:
             return job(self._backend())
         finally:
-            self._release()
+            self._release(cancelled)
 
-    def _release(self) -> None:
+    def _release(self, cancelled: threading.Event) -> None:
         with self._lock:
             self._in_flight -= 1
+            self._active.discard(cancelled)
         self.metrics.rollouts_in_flight.dec()
 
     def close(self) -> None:
+        """Stop every running rollout (a worker may be waiting on a reader that will never read) and join."""
+        with self._lock:
+            for cancelled in self._active:
+                cancelled.set()
         self._executor.shutdown(wait=True, cancel_futures=True)
 
 

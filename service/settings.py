@@ -35,6 +35,7 @@ class Settings(BaseSettings):
     act_max_batch_rows: int = Field(4096, ge=1, le=65_536, description="rows that end a batching window early")
     api_key: SecretStr | None = Field(None, description="if set, every route but health needs X-API-Key")
     max_body_bytes: int = Field(64 * 2**20, ge=1024, description="request bodies (and WS messages) above are 413")
+    graceful_shutdown_s: float = Field(10.0, ge=0, le=3600, description="on stop, how long open streams may finish")
     retry_after_s: int = Field(1, ge=1, le=3600, description="Retry-After of a 503 when the rollout pool is full")
 
 

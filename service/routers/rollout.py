@@ -136,7 +136,7 @@ def _streamed(request: Request, state: ServiceState, plan: RolloutPlan) -> Strea
             summary = _failed(error)
         channel.close((encode(summary), True))
 
-    state.rollouts.submit(job)  # before the response starts: a full pool is still a clean 503
+    state.rollouts.submit(job, channel.cancelled)  # before the response starts: a full pool is still a clean 503
 
     async def body():
         try:
@@ -163,7 +163,7 @@ async def _recorded(request: Request, state: ServiceState, plan: RolloutPlan) ->
             return None
         return state.recorder.build(frames.trajectory(plan.task, summary))
 
-    future = asyncio.wrap_future(state.rollouts.submit(job))
+    future = asyncio.wrap_future(state.rollouts.submit(job, channel_cancelled))
     try:
         while not future.done():
             await asyncio.wait({future}, timeout=DISCONNECT_POLL_S)

@@ -43,7 +43,12 @@ def free_port() -> int:
 def serve(settings: Settings) -> Iterator[RunningServer]:
     app = create_app(settings)
     config = uvicorn.Config(
-        app, host="127.0.0.1", port=settings.port, log_level="warning", ws_max_size=settings.max_body_bytes
+        app,
+        host="127.0.0.1",
+        port=settings.port,
+        log_level="warning",
+        ws_max_size=settings.max_body_bytes,
+        timeout_graceful_shutdown=settings.graceful_shutdown_s,
     )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name=f"uvicorn-{settings.port}", daemon=True)

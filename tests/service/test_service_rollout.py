@@ -152,3 +152,26 @@ def test_unstable_physics_ends_with_a_summary_not_an_error(client):
     assert answer.status_code == 200
     _, summary = frames_and_summary(answer)
     assert summary["status"] in ("unstable", "done")
+
+
+def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
+    import socket
+
+    from conftest import free_port, serve
+
+    from service.settings import Settings
+
+    servers = serve(Settings(checkpoint=tiny_checkpoint, port=free_port(), max_steps=100_000, graceful_shutdown_s=0.5))
+    server = next(servers)
+    pool = server.app.state.service.rollouts
+    with socket.create_connection(("127.0.0.1", server.settings.port)) as sock:
+        body = json.dumps({"z": Z, "steps": 100_000}).encode()
+        head = f"POST /rollout HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n"
+        sock.sendall(head.encode() + body)
+        time.sleep(0.5)  # never read: the worker fills the channel and waits on it
+        assert pool.in_flight == 1
+        started = time.monotonic()
+        with pytest.raises(StopIteration):
+            next(servers)  # stops the server
+        assert time.monotonic() - started < 5
+    assert pool.in_flight == 0

@@ -35,8 +35,7 @@ def to_numpy(tensor: torch.Tensor) -> np.ndarray:
 def check_width(array: np.ndarray, width: int, name: str) -> np.ndarray:
     """The array's last dimension must be `width` (the model's obs, z or action size, or nq/nv)."""
     if array.shape[-1] != width:
-        shape = f"(N, {width})" if array.ndim == 2 else f"({width},)"
-        raise bad_input(f"{name}: expected {shape} or ({width},), got shape {list(array.shape)}")
+        raise bad_input(f"{name}: expected ({width},) or (N, {width}), got shape {list(array.shape)}")
     return array
 
 

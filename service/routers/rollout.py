@@ -88,7 +88,7 @@ def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
     if body.score is not None:
         task["score"] = body.score
     return RolloutPlan(
-        z=torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32)).to(model.device),  # moved once, not per step
+        z=torch.tensor(z, dtype=torch.float32, device=model.device),  # one copy (msgpack arrays are read-only), once
         steps=steps,
         init=_init(state, body, clip),
         seed=body.seed,

@@ -1,6 +1,6 @@
 """In-process model figures at Meta Motivo S-1 sizes (z 256, hidden 1024, obs 358, action 69), random weights.
 
-    python -m bench.model_bench
+python -m bench.model_bench
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import time
 import torch
 
 import model
+from bench.timing import Rounds, mean_seconds
 from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig, ModelConfig
 
 S1_CONFIG = ModelConfig(
@@ -24,41 +25,43 @@ S1_CONFIG = ModelConfig(
         actor=ActorConfig(hidden_dim=1024, hidden_layers=2, embedding_layers=2),
     ),
 )
+BATCH = 256
 
 
-def best_of(call, repeats: int) -> float:
-    """The fastest of `repeats` timings in seconds: the least disturbed by a busy machine."""
-    call()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
-def run() -> dict[str, float]:
+def s1_model_figures(calls: int = 20, rounds: int = 3, backward_states: int = 100_000) -> dict:
+    """Load time, act on 1 and on 256 observations, and B over `backward_states` states, with the torch
+    threads the caller set."""
     bfm = model.BFM(S1_CONFIG, model.FBNetworks(S1_CONFIG))
     with tempfile.TemporaryDirectory() as folder:
         bfm.save(folder)
-        start = time.perf_counter()
+        started = time.perf_counter()
         bfm = model.load(folder)
-        load_s = time.perf_counter() - start
-    obs = torch.randn(100_000, bfm.obs_dim)
-    z = bfm.sample_z(256)
-    single = best_of(lambda: bfm.act(obs[:1], z[:1]), 50)
-    batch = best_of(lambda: bfm.act(obs[:256], z), 20)
-    backward = best_of(lambda: bfm.backward(obs), 2)
+        load_s = time.perf_counter() - started
+    obs = torch.randn(backward_states, bfm.obs_dim)
+    z = bfm.sample_z(BATCH)
+    times = Rounds.of(
+        {
+            "act_1": lambda: mean_seconds(lambda: bfm.act(obs[:1], z[:1]), calls, warmup=1),
+            "act_256": lambda: mean_seconds(lambda: bfm.act(obs[:BATCH], z), calls, warmup=1),
+            "backward": lambda: mean_seconds(lambda: bfm.backward(obs), 1, warmup=0),
+        },
+        rounds,
+    )
+    per_obs = Rounds({"batched": [t / BATCH for t in times.samples["act_256"]], "single": times.samples["act_1"]})
     return {
-        "parameters": sum(bfm.num_parameters().values()),
-        "load_s": load_s,
-        "act_1_ms": 1e3 * single,
-        "act_256_ms": 1e3 * batch,
-        "act_256_per_obs_vs_single": batch / 256 / single,
-        "backward_100k_s": backward,
-        "backward_states_per_s": 100_000 / backward,
+        "figures": {
+            "parameters": sum(bfm.num_parameters().values()),
+            "torch_threads": torch.get_num_threads(),
+            "load_s": load_s,
+            "act_1_ms": 1e3 * times.median("act_1"),
+            "act_256_ms": 1e3 * times.median("act_256"),
+            f"backward_{backward_states}_states_s": times.median("backward"),
+            "backward_states_per_s": backward_states / times.median("backward"),
+        },
+        "ratios": [per_obs.ratio("batched", "single", f"S-1 act time per observation: batch of {BATCH} / one alone")],
+        "samples": times.samples,
     }
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    print(json.dumps(s1_model_figures(), indent=2))

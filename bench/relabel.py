@@ -1,28 +1,41 @@
-"""Times relabelling N buffer states with a composed reward: sim's vectorised path vs the suite's reward per state.
+"""Relabelling buffer states with a reward: sim's vectorised path against the suite's reward per state, and
+named reward inference on the service's cached buffer against recomputing features and B per request.
 
-    python -m bench.relabel [--n 50000]
+    python -m bench.relabel [--n 10000]      # the first comparison alone
 
 The vectorised path evaluates a composition over features extracted once (as the service does at start-up);
 the baseline sets each state in a dm_control suite physics and calls the suite task's `get_reward` (the
-`stand` task alone, which is less work than the composition). Feature extraction is timed and reported apart.
+`stand` task alone, which is less work than the composition). Feature extraction is timed apart.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
+import json
+from pathlib import Path
 
+import httpx
 import numpy as np
 
+import model
 import sim
+from bench.timing import Rounds, mean_seconds
 
-COMPOSED = {"combine": "sum", "terms": [
-    {"weight": 0.5, "name": "stand"},
-    {"weight": 0.5, "combine": "product", "terms": [
-        {"name": "raise_arms", "params": {"left": "high", "right": "low"}},
-        {"name": "move", "params": {"speed": 1.0, "angle": 90}},
-    ]},
-]}
+COMPOSED = {
+    "combine": "sum",
+    "terms": [
+        {"weight": 0.5, "name": "stand"},
+        {
+            "weight": 0.5,
+            "combine": "product",
+            "terms": [
+                {"name": "raise_arms", "params": {"left": "high", "right": "low"}},
+                {"name": "move", "params": {"speed": 1.0, "angle": 90}},
+            ],
+        },
+    ],
+}
+NAMED_REWARD = "walk"
 
 
 def buffer_states(env, n: int, seed: int = 0):
@@ -36,36 +49,20 @@ def buffer_states(env, n: int, seed: int = 0):
     return qpos, rng.normal(0, 1, (n, m.nv)), rng.uniform(-1, 1, (n, m.nu))
 
 
-def best_of(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=50_000, help="number of buffer states")
-    args = parser.parse_args()
-
-    env = sim.make_backend({"id": "dmc_humanoid", "actuation": "torque"})
-    qpos, qvel, ctrl = buffer_states(env, args.n)
-    start = time.perf_counter()
-    feats = sim.extract_features(env, qpos, qvel, ctrl)
-    t_extract = time.perf_counter() - start
-    reward = sim.parse_reward(COMPOSED)
-    t_vec = best_of(lambda: reward(feats), repeats=5)
-
+def vectorised_vs_suite(n: int, rounds: int) -> dict:
+    """Seconds to relabel `n` random states: extraction, the vectorised composition, the suite per state."""
     from dm_control import suite
 
+    env = sim.make_backend({"id": "dmc_humanoid", "actuation": "torque"})
+    qpos, qvel, ctrl = buffer_states(env, n)
+    feats = sim.extract_features(env, qpos, qvel, ctrl)
+    composed = sim.parse_reward(COMPOSED)
     suite_env = suite.load("humanoid", "stand", task_kwargs={"random": 0})
     physics, task = suite_env.physics, suite_env.task
 
-    def per_state():
-        out = np.empty(args.n)
-        for i in range(args.n):
+    def per_state(count: int = n) -> np.ndarray:
+        out = np.empty(count)
+        for i in range(count):
             with physics.reset_context():
                 physics.data.qpos[:] = qpos[i]
                 physics.data.qvel[:] = qvel[i]
@@ -73,18 +70,91 @@ def main() -> None:
             out[i] = task.get_reward(physics)
         return out
 
-    start = time.perf_counter()
-    suite_rewards = per_state()
-    t_suite = time.perf_counter() - start
-    stand = sim.parse_reward({"name": "stand"})(feats)
-    assert np.max(np.abs(stand - suite_rewards)) < 1e-6, "vectorised stand differs from the suite's"
+    checked = min(n, 500)
+    stand = sim.parse_reward({"name": "stand"})(feats)[:checked]
+    if np.max(np.abs(stand - per_state(checked))) > 1e-6:
+        raise AssertionError("the vectorised stand reward differs from the suite's")
+    times = Rounds.of(
+        {
+            "extract": lambda: mean_seconds(lambda: sim.extract_features(env, qpos, qvel, ctrl), 1, warmup=0),
+            "vectorised": lambda: mean_seconds(lambda: composed(feats), 5, warmup=1),
+            "suite": lambda: mean_seconds(per_state, 1, warmup=0),
+        },
+        rounds,
+    )
+    times.samples["extract_and_vectorised"] = list(np.add(times.samples["extract"], times.samples["vectorised"]))
+    return {
+        "figures": {f"{name}_ms": 1e3 * times.median(name) for name in times.samples} | {"states": n},
+        "ratios": [
+            times.ratio("suite", "vectorised", f"relabel {n} states: suite stand per state / vectorised composition"),
+            times.ratio(
+                "suite", "extract_and_vectorised", "relabel: suite per state / (feature extraction + vectorised)"
+            ),
+        ],
+        "samples": times.samples,
+    }
 
-    print(f"states:                              {args.n}")
-    print(f"feature extraction (once):           {t_extract * 1e3:9.1f} ms")
-    print(f"vectorised composed reward:          {t_vec * 1e3:9.1f} ms")
-    print(f"suite stand reward, per state:       {t_suite * 1e3:9.1f} ms")
-    print(f"ratio (suite per state / vectorised): {t_suite / t_vec:8.0f}x")
-    print(f"ratio incl. feature extraction:       {t_suite / (t_vec + t_extract):8.1f}x")
+
+def named_reward_inference(checkpoint: Path, url: str, calls: int, rounds: int) -> dict:
+    """z for a library reward by name: POST /infer/reward and the service's cached path in this process, against
+    recomputing the buffer's features and B(s') and relabelling each state, as a server without the cache would."""
+    from service import tasks
+    from service.schemas import RewardInference
+    from service.settings import Settings
+    from service.state import load_state
+
+    state = load_state(Settings(checkpoint=checkpoint))  # the service's own start-up cache, here
+    bfm, backend = state.model, state.backend
+    arrays = model.load_inference_buffer(checkpoint)
+    qpos, qvel, ctrl = (arrays[k].astype(np.float64) for k in ("qpos", "qvel", "ctrl"))
+    reward_fn = sim.parse_reward({"name": NAMED_REWARD})
+    how = RewardInference()
+
+    def cached() -> np.ndarray:
+        return tasks.reward_from_spec(state, {"name": NAMED_REWARD}, how).z
+
+    def recompute() -> np.ndarray:
+        features = backend.extract_features(qpos, qvel, ctrl)
+        return bfm.infer_reward(features.observation(), reward_fn(features).astype(np.float32)).numpy()
+
+    try:
+        with httpx.Client(base_url=url, timeout=60) as client:
+
+            def served() -> np.ndarray:
+                return np.asarray(client.post("/infer/reward", json={"reward": NAMED_REWARD}).json()["z"])
+
+            for z in (served(), recompute()):
+                if not np.allclose(z, cached(), atol=1e-4):
+                    raise AssertionError("reward inference differs between the cached and the recomputed path")
+            slow_calls = max(1, calls // 10)
+            times = Rounds.of(
+                {
+                    "served_cached": lambda: mean_seconds(served, calls, warmup=1),
+                    "in_process_cached": lambda: mean_seconds(cached, calls, warmup=1),
+                    "recompute": lambda: mean_seconds(recompute, slow_calls, warmup=0),
+                },
+                rounds,
+            )
+    finally:
+        state.close()
+    label = f"z for reward '{NAMED_REWARD}' on {len(qpos)} buffer states"
+    return {
+        "figures": {f"{name}_ms": 1e3 * times.median(name) for name in times.samples} | {"states": len(qpos)},
+        "ratios": [
+            times.ratio("recompute", "served_cached", f"{label}: recompute B + relabel / served on the cache"),
+            times.ratio("recompute", "in_process_cached", f"{label}: recompute B + relabel / cached, in-process"),
+            times.ratio("served_cached", "in_process_cached", f"{label}: served / in-process, both cached"),
+        ],
+        "samples": times.samples,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=10_000, help="number of buffer states")
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args()
+    print(json.dumps(vectorised_vs_suite(args.n, args.rounds), indent=2))
 
 
 if __name__ == "__main__":

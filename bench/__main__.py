@@ -1,0 +1,36 @@
+"""`python -m bench` (`make bench`): every measurement side by side in one run, written as ratios to
+bench/results.md, bench/results.json and bench/latency_vs_concurrency.png.
+
+    python -m bench [--checkpoint DIR] [--out DIR] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from bench import report, suite
+from bench.server import ROOT
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--checkpoint", type=Path, default=ROOT / "checkpoints" / "default", help="checkpoint folder")
+    parser.add_argument("--out", type=Path, default=ROOT / "bench", help="folder of the results (default bench/)")
+    parser.add_argument("--quick", action="store_true", help="few calls (a smoke test, ~30 s): not figures to quote")
+    args = parser.parse_args(argv)
+    machine = report.machine()
+    results = suite.run(args.checkpoint, suite.QUICK if args.quick else suite.FULL)
+    results = {"machine": machine, "quick": args.quick, **results}
+    report.write_all(results, args.out)
+    for ratio in report.all_ratios(results):
+        print(f"{ratio['ratio']:10.3g}  {ratio['label']}")
+    print(f"{results['wall_s']:.0f} s; wrote {args.out}/results.md, results.json, {report.PLOT}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

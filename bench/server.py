@@ -1,0 +1,75 @@
+"""The servers under measurement: `python -m service` subprocesses on free 127.0.0.1 ports.
+
+Subprocesses, so that the measuring client's Python does not share a GIL with the server it measures.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+START_TIMEOUT_S = 120
+# What turns /act batching off: with a zero window the batcher still drains requests already queued into one
+# pass, so one row per pass is what makes every request its own forward pass.
+UNBATCHED_FLAGS = ("--act-batch-window-ms", "0", "--act-max-batch-rows", "1")
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class Server:
+    """`python -m service --checkpoint ... --port <free>` with extra `flags`; `wait_ready()`, then `close()`."""
+
+    def __init__(self, checkpoint: Path, *flags: str) -> None:
+        self.flags = flags
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        command = [sys.executable, "-m", "service", "--checkpoint", str(checkpoint), "--host", "127.0.0.1"]
+        command += ["--port", str(self.port), "--log-level", "warning", *flags]
+        # stderr to a file, not a pipe: a pipe nobody reads would stall a server that logs enough.
+        self.stderr = tempfile.TemporaryFile("w+")  # noqa: SIM115 (lives as long as the server; close() closes it)
+        self.process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=self.stderr, text=True)
+
+    def wait_ready(self) -> Server:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while True:
+            try:
+                if httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                pass
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                self.process.kill()
+                self.process.wait()
+                self.stderr.seek(0)
+                log = self.stderr.read()[-2000:]
+                self.close()
+                raise RuntimeError(f"server {self.flags} did not start: {log}")
+            time.sleep(0.1)
+
+    def metric(self, name: str) -> float:
+        """The sum of a /metrics sample over its labels (0 if absent), e.g. "bfm_act_batch_requests_count"."""
+        text = httpx.get(f"{self.url}/metrics", timeout=10).text
+        pattern = "^" + re.escape(name) + r"(?:\{[^}]*\})? ([0-9.e+-]+)$"
+        return sum(float(m.group(1)) for m in re.finditer(pattern, text, re.MULTILINE))
+
+    def close(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self.stderr.close()

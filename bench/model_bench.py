@@ -58,7 +58,9 @@ def s1_model_figures(calls: int = 20, rounds: int = 3, backward_states: int = 10
             f"backward_{backward_states}_states_s": times.median("backward"),
             "backward_states_per_s": backward_states / times.median("backward"),
         },
-        "ratios": [per_obs.ratio("batched", "single", f"S-1 act time per observation: batch of {BATCH} / one alone")],
+        "ratios": [
+            per_obs.ratio("single", "batched", f"S-1 act time per observation: one alone / in a batch of {BATCH}")
+        ],
         "samples": times.samples,
     }
 

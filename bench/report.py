@@ -87,7 +87,7 @@ def _throughput_table(rows: list[dict]) -> list[str]:
 
 def _preamble(results: dict) -> list[str]:
     m, dims, servers = results["machine"], results["checkpoint_dims"], results["servers"]
-    mode = "quick (smoke-test counts: not figures to quote)" if results["quick"] else "full"
+    mode = "--quick: smoke-test counts, not figures to quote" if results["quick"] else "full counts"
     run = f"`python -m bench` ({mode}), {m['date']}, {results['wall_s']:.0f} s in all."
     where = (
         f"Machine: {m['cpu']}, {m['cores']} cores (load average {m['load_average_at_start']:.1f} at the start: "

@@ -2,67 +2,16 @@
 
 from __future__ import annotations
 
-import re
-import socket
-import threading
-import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import httpx
 import pytest
-import uvicorn
 
 import model
-from service.main import create_app
 from service.settings import Settings
+from service.testing import RunningServer, free_port, serve_in_thread
 
 API_KEY = "test-key-0123456789"
-
-
-@dataclass
-class RunningServer:
-    url: str
-    settings: Settings
-    app: object
-
-    def metric(self, name: str, client: httpx.Client, labels: str = "") -> float:
-        """One sample of /metrics (0 if absent), e.g. metric("bfm_rollouts_in_flight")."""
-        text = client.get(f"{self.url}/metrics").text
-        any_labels = r"(?:\{[^}]*\})?"
-        pattern = "^" + re.escape(name) + (re.escape(labels) if labels else any_labels) + r" ([0-9.e+-]+)$"
-        return sum(float(m.group(1)) for m in re.finditer(pattern, text, re.MULTILINE))
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def serve(settings: Settings) -> Iterator[RunningServer]:
-    app = create_app(settings)
-    config = uvicorn.Config(
-        app,
-        host="127.0.0.1",
-        port=settings.port,
-        log_level="warning",
-        ws_max_size=settings.max_body_bytes,
-        timeout_graceful_shutdown=settings.graceful_shutdown_s,
-    )
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, name=f"uvicorn-{settings.port}", daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 60
-    while not server.started:
-        if not thread.is_alive() or time.monotonic() > deadline:
-            raise RuntimeError("the test server did not start")
-        time.sleep(0.02)
-    try:
-        yield RunningServer(f"http://127.0.0.1:{settings.port}", settings, app)
-    finally:
-        server.should_exit = True
-        thread.join(timeout=30)
 
 
 @pytest.fixture(scope="session")
@@ -71,7 +20,8 @@ def server(tiny_checkpoint) -> Iterator[RunningServer]:
     settings = Settings(
         checkpoint=tiny_checkpoint, port=free_port(), max_steps=300, rollout_workers=2, act_batch_window_ms=2.0
     )
-    yield from serve(settings)
+    with serve_in_thread(settings) as running:
+        yield running
 
 
 @pytest.fixture(scope="session")
@@ -87,7 +37,8 @@ def strict_server(tiny_checkpoint) -> Iterator[RunningServer]:
         max_steps=5000,
         retry_after_s=2,
     )
-    yield from serve(settings)
+    with serve_in_thread(settings) as running:
+        yield running
 
 
 @pytest.fixture(scope="session")

@@ -132,14 +132,14 @@ def test_without_an_inference_buffer_reward_by_name_is_a_clear_4xx(tiny_checkpoi
     import shutil
 
     import httpx
-    from conftest import free_port, serve
 
     from service.settings import Settings
+    from service.testing import serve_in_thread
 
     folder = tmp_path / "no_buffer"
     shutil.copytree(tiny_checkpoint, folder)
     (folder / "inference_buffer.safetensors").unlink()
-    for server in serve(Settings(checkpoint=folder, port=free_port())):
+    with serve_in_thread(Settings(checkpoint=folder, port=0)) as server:
         with httpx.Client(base_url=server.url) as client:
             answer = client.post("/infer/reward", json={"reward": "walk"})
             assert answer.status_code == 422 and "no inference buffer" in answer.json()["detail"]

@@ -157,12 +157,11 @@ def test_unstable_physics_ends_with_a_summary_not_an_error(client):
 def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
     import socket
 
-    from conftest import free_port, serve
-
     from service.settings import Settings
+    from service.testing import serve_in_thread
 
-    servers = serve(Settings(checkpoint=tiny_checkpoint, port=free_port(), max_steps=100_000, graceful_shutdown_s=0.5))
-    server = next(servers)
+    servers = serve_in_thread(Settings(checkpoint=tiny_checkpoint, port=0, max_steps=100_000, graceful_shutdown_s=0.5))
+    server = servers.__enter__()
     pool = server.app.state.service.rollouts
     with socket.create_connection(("127.0.0.1", server.settings.port)) as sock:
         body = json.dumps({"z": Z, "steps": 100_000}).encode()
@@ -171,7 +170,6 @@ def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
         time.sleep(0.5)  # never read: the worker fills the channel and waits on it
         assert pool.in_flight == 1
         started = time.monotonic()
-        with pytest.raises(StopIteration):
-            next(servers)  # stops the server
+        servers.__exit__(None, None, None)  # stops the server
         assert time.monotonic() - started < 5
     assert pool.in_flight == 0

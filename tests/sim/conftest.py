@@ -1,6 +1,5 @@
 """Shared fixtures for the sim tests: backends are built once per session (model compilation is the slow part)."""
 
-import numpy as np
 import pytest
 
 import sim
@@ -21,18 +20,3 @@ def suite_env():
     from dm_control import suite
 
     return suite.load("humanoid", "stand", task_kwargs={"random": 0})
-
-
-def random_states(env, n: int, seed: int = 0):
-    """Random but plausible states: random roots, joints in range, velocities of a few units."""
-    rng = np.random.default_rng(seed)
-    m = env.model
-    qpos = np.tile(m.qpos0, (n, 1))
-    qpos[:, :3] = rng.normal(0, 1, (n, 3)) + [0, 0, 1.0]
-    quat = rng.normal(size=(n, 4))
-    qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
-    lo, hi = m.jnt_range[1:, 0], m.jnt_range[1:, 1]
-    qpos[:, 7:] = rng.uniform(lo, hi, (n, m.nq - 7))
-    qvel = rng.normal(0, 2, (n, m.nv))
-    ctrl = rng.uniform(-1.2, 1.2, (n, m.nu))
-    return qpos, qvel, ctrl

@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import random_states
+from sim_helpers import random_states
 
 import sim
 

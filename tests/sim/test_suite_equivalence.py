@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import random_states
+from sim_helpers import random_states
 from dm_control import suite
 
 import sim

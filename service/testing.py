@@ -1,0 +1,65 @@
+"""A real uvicorn server in a background thread on a free loopback port: for tests, benchmarks and notebooks."""
+
+from __future__ import annotations
+
+import contextlib
+import re
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import httpx
+import uvicorn
+
+from service.main import create_app
+from service.settings import Settings
+
+
+@dataclass
+class RunningServer:
+    url: str
+    settings: Settings
+    app: object
+
+    def metric(self, name: str, client: httpx.Client, labels: str = "") -> float:
+        """The sum of one /metrics series (0 if absent), e.g. metric("bfm_rollouts_in_flight", client)."""
+        text = client.get(f"{self.url}/metrics").text
+        any_labels = r"(?:\{[^}]*\})?"
+        pattern = "^" + re.escape(name) + (re.escape(labels) if labels else any_labels) + r" ([0-9.e+-]+)$"
+        return sum(float(m.group(1)) for m in re.finditer(pattern, text, re.MULTILINE))
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@contextlib.contextmanager
+def serve_in_thread(settings: Settings, start_timeout_s: float = 60.0) -> Iterator[RunningServer]:
+    """Serve `settings` (host forced to 127.0.0.1; port 0 picks a free one) until the block exits."""
+    settings = settings.model_copy(update={"host": "127.0.0.1", "port": settings.port or free_port()})
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        ws_max_size=settings.max_body_bytes,
+        timeout_graceful_shutdown=settings.graceful_shutdown_s,
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name=f"uvicorn-{settings.port}", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + start_timeout_s
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError(f"the server on port {settings.port} did not start")
+        time.sleep(0.02)
+    try:
+        yield RunningServer(f"http://{settings.host}:{settings.port}", settings, app)
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)

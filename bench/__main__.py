@@ -24,6 +24,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     machine = report.machine()
     results = suite.run(args.checkpoint, suite.QUICK if args.quick else suite.FULL)
+    if args.checkpoint.resolve().is_relative_to(ROOT):  # the committed report names no one's home folder
+        results["checkpoint"] = str(args.checkpoint.resolve().relative_to(ROOT))
     results = {"machine": machine, "quick": args.quick, **results}
     report.write_all(results, args.out)
     for ratio in report.all_ratios(results):

@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,10 +74,9 @@ def run(checkpoint: Path, budget: Budget = FULL) -> dict:
     bfm = model.load(checkpoint)
     b = budget
     sections: dict[str, dict] = {}
-    # In-process only, before any server runs; the S-1 figures with every core, as a training job would see.
-    torch.set_num_threads(os.cpu_count() or 1)
+    torch.set_num_threads(1)  # as the server serves (Settings.torch_threads): like for like
+    # In-process only first, before any server runs.
     sections["model_s1"] = s1_model_figures(b.model_calls, b.model_rounds, b.model_backward_states)
-    torch.set_num_threads(1)  # from here on as the server serves (Settings.torch_threads): like for like
     sections["codec"] = codec_round_trip(bfm.obs_dim, b.codec_calls, b.rounds)
     sections["relabel"] = vectorised_vs_suite(b.relabel_states, b.relabel_rounds)
 

@@ -17,11 +17,12 @@ from websockets.sync.client import connect
 
 import model
 from bench.server import Server
-from bench.timing import Rounds
+from bench.timing import Rounds, median_call_seconds
 
 
 def act_latency(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
-    """One observation per call: in-process `act`, POST /act in JSON and in msgpack, and WS /act/stream."""
+    """One observation per call: in-process `act`, POST /act in JSON and in msgpack, and WS /act/stream; the
+    median call of each round (a loaded machine preempts some calls, which would dominate a mean)."""
     obs, z = np.zeros(bfm.obs_dim, np.float32), bfm.sample_z(1, torch.Generator().manual_seed(0)).numpy()[0]
     json_body = {"obs": obs.tolist(), "z": z.tolist()}
     packed, headers = codec.packb({"obs": obs, "z": z}), {"content-type": codec.MSGPACK, "accept": codec.MSGPACK}
@@ -43,12 +44,13 @@ def act_latency(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
             },
             calls,
             rounds,
+            per_call=median_call_seconds,
         )
     names = {"http_json": "POST /act, JSON", "http_msgpack": "POST /act, msgpack", "websocket": "WS /act/stream"}
     return {
         "figures": {f"{name}_ms": 1e3 * times.median(name) for name in times.samples},
         "ratios": [
-            times.ratio(name, "in_process", f"{label} latency / in-process act (1 obs)")
+            times.ratio(name, "in_process", f"{label} median latency / in-process act (1 obs)")
             for name, label in names.items()
         ],
         "samples": times.samples,

@@ -23,6 +23,18 @@ def mean_seconds(fn: Callable[[], object], calls: int, warmup: int | None = None
     return (time.perf_counter() - started) / calls
 
 
+def median_call_seconds(fn: Callable[[], object], calls: int, warmup: int | None = None) -> float:
+    """Median wall time of one call over `calls` calls: a call the scheduler preempted does not move it."""
+    for _ in range(min(calls, 20) if warmup is None else warmup):
+        fn()
+    times = np.empty(calls)
+    for i in range(calls):
+        started = time.perf_counter()
+        fn()
+        times[i] = time.perf_counter() - started
+    return float(np.median(times))
+
+
 class Rounds:
     """Per-round measurements of named variants, taken in turns: `samples[name][round]`."""
 
@@ -39,9 +51,16 @@ class Rounds:
         return cls(samples)
 
     @classmethod
-    def timed(cls, variants: dict[str, Callable[[], object]], calls: int, rounds: int, warmup: int | None = None):
-        """Mean seconds per call of each variant, `calls` calls per variant per round."""
-        return cls.of({name: (lambda fn=fn: mean_seconds(fn, calls, warmup)) for name, fn in variants.items()}, rounds)
+    def timed(
+        cls,
+        variants: dict[str, Callable[[], object]],
+        calls: int,
+        rounds: int,
+        warmup: int | None = None,
+        per_call: Callable[..., float] = mean_seconds,
+    ) -> Rounds:
+        """Seconds per call of each variant (`per_call`: mean or median over `calls` calls) in each round."""
+        return cls.of({name: (lambda fn=fn: per_call(fn, calls, warmup)) for name, fn in variants.items()}, rounds)
 
     def median(self, name: str) -> float:
         return float(np.median(self.samples[name]))

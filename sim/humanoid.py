@@ -31,7 +31,10 @@ CONTROL_DT = 0.025  # s, the suite's _CONTROL_TIMESTEP
 PD_KP_PER_GEAR = 16.0  # kp / gear
 PD_ANKLE_KP_FACTOR = 3.0  # ankles stiffer: they carry the whole stand
 PD_KD_PER_GEAR = 0.1  # kd / gear
-DEFAULT_PD_SCALE = 1.0
+# Chosen in pre-training (see README, "The default checkpoint"): a steady leg offset of a few degrees topples
+# the humanoid under these gains while the arms are free, so legs and abdomen get a fifth of the arms' range.
+DEFAULT_PD_SCALE = 0.5
+DEFAULT_PD_LEG_SCALE = 0.1
 GROUND_CLEARANCE = 0.001  # m left between the lowest geom and the floor when a pose is placed
 
 Init = Literal["default", "random", "fall"] | tuple[np.ndarray, np.ndarray]
@@ -125,7 +128,7 @@ class DMCHumanoidSpec:
     pd_scale: float = DEFAULT_PD_SCALE
     # Balance lives in the legs: a small steady offset there topples the humanoid where the same offset on the
     # arms does nothing, so the legs and abdomen may get a smaller range than the arms (None: pd_scale).
-    pd_leg_scale: float | None = None
+    pd_leg_scale: float | None = DEFAULT_PD_LEG_SCALE
 
     def __post_init__(self) -> None:
         if self.actuation not in ("torque", "pd"):
@@ -144,7 +147,7 @@ class DMCHumanoid:
     backend_id = "dmc_humanoid"
 
     def __init__(self, actuation: Literal["torque", "pd"] = "pd", pd_scale: float = DEFAULT_PD_SCALE,
-                 pd_leg_scale: float | None = None):
+                 pd_leg_scale: float | None = DEFAULT_PD_LEG_SCALE):
         self._params = DMCHumanoidSpec(actuation=actuation, pd_scale=pd_scale, pd_leg_scale=pd_leg_scale)
         self.model = load_suite_model(actuation)
         self.data = mujoco.MjData(self.model)

@@ -8,6 +8,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from sim.humanoid import DEFAULT_PD_LEG_SCALE, DEFAULT_PD_SCALE
+
 
 @dataclass
 class TrainConfig:
@@ -19,8 +21,8 @@ class TrainConfig:
     torch_threads: int = 1  # one thread per run is the most updates per core on a small CPU
     # simulator
     actuation: str = "pd"
-    pd_scale: float = 0.5  # fraction of each arm joint's half range an action of 1 moves the target
-    pd_leg_scale: float = 0.1  # the same for legs and abdomen: larger and small offsets topple the humanoid
+    pd_scale: float = DEFAULT_PD_SCALE  # fraction of each arm joint's half range an action of 1 moves the target
+    pd_leg_scale: float = DEFAULT_PD_LEG_SCALE  # the same for legs and abdomen (balance needs the smaller range)
     num_envs: int = 16
     episode_length: int = 300  # steps (40 Hz): 7.5 s
     init_mix: dict[str, float] = field(default_factory=lambda: {"default": 0.6, "random": 0.2, "fall": 0.2})

@@ -12,7 +12,7 @@ def torque_env():
 
 @pytest.fixture(scope="session")
 def pd_env():
-    return sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.15})
+    return sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.15, "pd_leg_scale": None})
 
 
 @pytest.fixture(scope="session")

@@ -101,7 +101,7 @@ def test_motion_scripts_play(pd_env):
 
 
 def test_scripts_move_as_named():
-    env = sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 1.0})
+    env = sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 1.0, "pd_leg_scale": None})
     arms = sim.play_motion_script(env, "raise_both_arms", seed=0, noise=0.0)
     feats = sim.extract_features(env, arms["qpos"], arms["qvel"])
     assert feats.left_hand_height.max() > 1.6 and feats.head_height.min() > 1.4

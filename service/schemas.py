@@ -138,7 +138,7 @@ class RewardInference(Request):
 
     weighted: bool = Field(False, description="softmax(10 r)-weighted sum (same as method='weighted')")
     method: Method | None = Field(None, description="plain sum, weighted sum, or ridge least squares")
-    ridge: float = Field(1e-3, ge=0.0, le=1e6, description="ridge of method='lstsq'")
+    ridge: float = Field(1e-3, gt=0.0, le=1e6, description="ridge of method='lstsq'")
     num_samples: int | None = Field(None, ge=1, le=HARD_MAX_ROWS, description="random buffer subset size")
     seed: int | None = Field(None, ge=0, le=2**63 - 1, description="seed of the subset")
 

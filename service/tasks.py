@@ -26,12 +26,20 @@ class InferredZ:
     source: str | None = None
 
 
+def _lstsq(solve, *args, ridge: float) -> torch.Tensor:
+    """The model's ridge regression; a singular system (too few samples for the ridge) is the request's doing."""
+    try:
+        return solve(*args, ridge=ridge)
+    except torch.linalg.LinAlgError:
+        raise bad_input("the least-squares system is singular: use more samples or a larger ridge") from None
+
+
 def _from_weights(
     state: ServiceState, embeddings: torch.Tensor, reward: np.ndarray, how: RewardInference
 ) -> np.ndarray:
     model, method = state.model, how.resolved_method
     if method == "lstsq":
-        z = model.infer_reward_lstsq_from_embeddings(embeddings, reward, ridge=how.ridge)
+        z = _lstsq(model.infer_reward_lstsq_from_embeddings, embeddings, reward, ridge=how.ridge)
     else:
         z = model.infer_reward_from_embeddings(embeddings, reward, weighted=method == "weighted")
     return to_numpy(z)
@@ -46,7 +54,7 @@ def reward_from_samples(state: ServiceState, samples: RewardSamples, how: Reward
             f"samples.reward: expected {next_obs.shape[0]} values (one per next_obs row), got {samples.reward.shape[0]}"
         )
     if how.resolved_method == "lstsq":
-        z = model.infer_reward_lstsq(next_obs, samples.reward, ridge=how.ridge)
+        z = _lstsq(model.infer_reward_lstsq, next_obs, samples.reward, ridge=how.ridge)
     else:
         z = model.infer_reward(next_obs, samples.reward, weighted=how.resolved_method == "weighted")
     return InferredZ(to_numpy(z), how.resolved_method, len(next_obs), "samples")

@@ -6,7 +6,6 @@ Subprocesses, so that the measuring client's Python does not share a GIL with th
 from __future__ import annotations
 
 import re
-import socket
 import subprocess
 import sys
 import tempfile
@@ -15,17 +14,13 @@ from pathlib import Path
 
 import httpx
 
+from service.testing import free_port
+
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 120
 # What turns /act batching off: with a zero window the batcher still drains requests already queued into one
 # pass, so one row per pass is what makes every request its own forward pass.
 UNBATCHED_FLAGS = ("--act-batch-window-ms", "0", "--act-max-batch-rows", "1")
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 class Server:

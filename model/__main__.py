@@ -27,10 +27,10 @@ def info(bfm: BFM) -> None:
 
 
 def check(bfm: BFM) -> None:
-    generator = torch.Generator().manual_seed(0)
-    obs = torch.randn(256, bfm.obs_dim, generator=generator)
+    generator = torch.Generator(device=bfm.device).manual_seed(0)
+    obs = torch.randn(256, bfm.obs_dim, generator=generator, device=bfm.device)
     z = bfm.sample_z(256, generator=generator)
-    action = torch.rand(256, bfm.action_dim, generator=generator) * 2 - 1
+    action = torch.rand(256, bfm.action_dim, generator=generator, device=bfm.device) * 2 - 1
     calls = {
         "act (1 obs)": lambda: bfm.act(obs[:1], z[:1]),
         "act (256 obs)": lambda: bfm.act(obs, z),

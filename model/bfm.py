@@ -14,7 +14,7 @@ import torch
 
 from model.config import ModelConfig
 from model.inputs import as_batch, as_rewards
-from model.networks import FBNetworks
+from model.networks import FBNetworks, project
 
 # The softmax temperature of the reward-weighted variant, as in the reference implementation.
 REWARD_WEIGHT_TEMPERATURE = 10.0
@@ -104,10 +104,9 @@ class BFM:
     def project(self, z: object) -> torch.Tensor:
         """sqrt(z_dim) * z / ||z|| per row: (N, z_dim)."""
         tensor = as_batch(z, "z", self.z_dim, self.device)
-        norm = tensor.norm(dim=-1, keepdim=True)
-        if (norm == 0).any():
+        if (tensor.norm(dim=-1) == 0).any():
             raise ValueError("z: a row is all zeros and has no direction to project")
-        return math.sqrt(self.z_dim) * tensor / norm
+        return project(tensor)
 
     def _task_z(self, z: torch.Tensor) -> torch.Tensor:
         return self.project(z) if self.config.archi.norm_z else z

@@ -93,6 +93,11 @@ def trunk(hidden: int, layers: int, out_dim: int, model: str, num_parallel: int 
     return nn.Sequential(*blocks)
 
 
+def project(z: torch.Tensor) -> torch.Tensor:
+    """sqrt(d) * z / ||z|| per row (differentiable): the sphere that task latents and normalised B live on."""
+    return math.sqrt(z.shape[-1]) * F.normalize(z, dim=-1)
+
+
 class BackwardMap(nn.Module):
     """B(s): normalised observation -> z_dim embedding, rescaled to norm sqrt(z_dim) where `norm`."""
 
@@ -108,7 +113,7 @@ class BackwardMap(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         b = self.net(obs)  # N x z_dim
-        return math.sqrt(b.shape[-1]) * F.normalize(b, dim=-1) if self.norm else b
+        return project(b) if self.norm else b
 
 
 class ForwardMap(nn.Module):

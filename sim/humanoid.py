@@ -17,6 +17,7 @@ Actuation modes:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib.util
 import re
 from pathlib import Path
@@ -71,6 +72,12 @@ def suite_model_xml() -> str:
     root = Path(importlib.util.find_spec("dm_control").origin).parent / "suite"
     assets = {f"./common/{p.name}": p.read_text() for p in (root / "common").glob("*.xml")}
     return _inline_includes((root / "humanoid.xml").read_text(), assets)
+
+
+@functools.cache
+def kinematic_model() -> mujoco.MjModel:
+    """One shared, read-only suite model for pure kinematics (poses, clips): the actuation does not matter there."""
+    return load_suite_model("torque")
 
 
 def load_suite_model(actuation: Literal["torque", "pd"] = "torque") -> mujoco.MjModel:
@@ -281,7 +288,7 @@ class DMCHumanoid:
         qpos[3:7] = quat
         qpos = place_on_ground(m, self._scratch, qpos)
         qvel = np.zeros(self.nv)
-        qvel[:3] = 0.3 * axis  # falling along the tilt
+        qvel[:3] = 0.3 * np.cross(axis, [0.0, 0.0, 1.0])  # a turn about `axis` leans the body towards axis x z
         qvel[6:] = self._rng.normal(0, 0.5, size=self.nv - 6)
         return qpos, qvel
 
@@ -332,8 +339,13 @@ class DMCHumanoid:
             raise ValueError(f"state must be qpos ({self.nq},) and qvel ({self.nv},), got {qpos.shape}, {qvel.shape}")
         if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
             raise ValueError("state contains NaN or inf")
+        norm = np.linalg.norm(qpos[3:7])
+        if norm < 1e-9:
+            raise ValueError("state: the root quaternion qpos[3:7] is zero")
         d = self.data
         d.qpos[:] = qpos
+        if abs(norm - 1.0) > 1e-9:  # leave unit quaternions bit-exact: set/get_state must round-trip
+            d.qpos[3:7] /= norm
         d.qvel[:] = qvel
         d.qacc_warmstart[:] = 0
         for w in d.warning:

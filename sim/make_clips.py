@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from sim.motions import CLIP_DIR, clip_from_qpos
-from sim.poses import POSES, PoseDef, _model, pose_qpos
+from sim.humanoid import kinematic_model
+from sim.poses import POSES, PoseDef, pose_qpos
 
 FPS = 30.0
 _SQUAT = {f"{s}_{j}": v for s in ("left", "right") for j, v in (("hip_y", -40), ("knee", -80), ("ankle_y", -40))}
@@ -32,7 +33,7 @@ CLIPS: dict[str, tuple[list[tuple[float, dict[str, float]]], float]] = {
 
 def make_clip_qpos(keyframes: list[tuple[float, dict[str, float]]], yaw_end: float, fps: float = FPS) -> np.ndarray:
     """The qpos frames of a keyframed clip."""
-    model = _model()
+    model = kinematic_model()
     joints = sorted({j for _, frame in keyframes for j in frame})
     times = np.array([t for t, _ in keyframes])
     values = np.array([[frame.get(j, 0.0) for j in joints] for _, frame in keyframes])

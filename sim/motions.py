@@ -12,20 +12,14 @@ T >= 2. Shipped clips live in `sim/data/clips/` (made by `python -m sim.make_cli
 from __future__ import annotations
 
 import dataclasses
-import functools
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from sim.humanoid import load_suite_model
+from sim.humanoid import kinematic_model
 
 CLIP_DIR = Path(__file__).parent / "data" / "clips"
-
-
-@functools.cache
-def _model() -> mujoco.MjModel:
-    return load_suite_model("torque")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,7 +86,7 @@ def _check_fps(fps) -> float:
 
 def finite_difference_qvel(qpos: np.ndarray, fps: float) -> np.ndarray:
     """Central differences of qpos (one-sided at the ends) as MuJoCo generalised velocities."""
-    m = _model()
+    m = kinematic_model()
     T = len(qpos)
     qvel = np.zeros((T, m.nv))
     for t in range(T):
@@ -104,7 +98,7 @@ def finite_difference_qvel(qpos: np.ndarray, fps: float) -> np.ndarray:
 
 def clip_from_qpos(qpos: np.ndarray, fps: float, qvel: np.ndarray | None = None, name: str = "") -> Clip:
     """A validated clip; ValueError on wrong shapes, NaN/inf, fps <= 0 or a zero root quaternion."""
-    m = _model()
+    m = kinematic_model()
     qpos = np.array(qpos, dtype=np.float64)
     fps = _check_fps(fps)
     if qpos.ndim != 2 or qpos.shape[1] != m.nq:

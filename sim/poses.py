@@ -14,7 +14,7 @@ import functools
 import mujoco
 import numpy as np
 
-from sim.humanoid import load_suite_model, lowest_point, place_on_ground
+from sim.humanoid import kinematic_model, lowest_point, place_on_ground
 
 MAX_PENETRATION = 0.01  # m
 GROUND_TOLERANCE = 0.01  # m: the lowest geom is within this of the floor
@@ -63,11 +63,6 @@ def pose_names() -> list[str]:
     return sorted(POSES)
 
 
-@functools.cache
-def _model() -> mujoco.MjModel:
-    return load_suite_model("torque")  # kinematics do not depend on the actuation mode
-
-
 def _quat_from_rotvec(axis: np.ndarray, degrees: float) -> np.ndarray:
     half = np.deg2rad(degrees) / 2
     return np.concatenate([[np.cos(half)], np.sin(half) * np.asarray(axis, float)])
@@ -75,7 +70,7 @@ def _quat_from_rotvec(axis: np.ndarray, degrees: float) -> np.ndarray:
 
 def pose_qpos(definition: PoseDef) -> np.ndarray:
     """The placed qpos of a pose definition."""
-    m = _model()
+    m = kinematic_model()
     d = mujoco.MjData(m)
     qpos = m.qpos0.copy()
     for name, degrees in definition.joints.items():
@@ -96,7 +91,7 @@ def get_pose(name: str) -> tuple[np.ndarray, np.ndarray]:
     """(qpos, qvel) of a named pose (zero velocity); KeyError lists the names."""
     if name not in POSES:
         raise KeyError(f"unknown pose {name!r}; known poses: {pose_names()}")
-    return _cached_pose(name).copy(), np.zeros(_model().nv)
+    return _cached_pose(name).copy(), np.zeros(kinematic_model().nv)
 
 
 @functools.cache
@@ -106,7 +101,7 @@ def _cached_pose(name: str) -> np.ndarray:
 
 def validate_pose(qpos: np.ndarray) -> list[str]:
     """Problems with a static state (empty when valid): shape, joint ranges, penetration, floor contact."""
-    m = _model()
+    m = kinematic_model()
     qpos = np.asarray(qpos, np.float64)
     if qpos.shape != (m.nq,):
         return [f"qpos must have shape ({m.nq},), got {qpos.shape}"]

@@ -7,7 +7,6 @@ Shapes: N batch, P ensemble members, d z_dim. Targets are Polyak copies of F and
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +15,7 @@ import torch.nn.functional as F
 
 from model import BFM, FBNetworks, ModelConfig
 from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig
+from model.networks import project
 from training.config import TrainConfig
 
 
@@ -62,10 +62,6 @@ class MotionSet:
 
     def __len__(self) -> int:
         return len(self.obs)
-
-
-def project(z: torch.Tensor) -> torch.Tensor:
-    return math.sqrt(z.shape[-1]) * F.normalize(z, dim=-1)
 
 
 class FBAgent:

@@ -142,3 +142,21 @@ def test_leg_scale_shrinks_only_leg_and_abdomen_targets():
     np.testing.assert_allclose(env.targets_to_action(env.action_to_ctrl(np.full(21, 0.3)))[unclipped], 0.3)
     with pytest.raises(ValueError, match="pd_leg_scale must be a number"):
         sim.make_backend({"id": "dmc_humanoid", "pd_leg_scale": -1})
+
+
+def test_set_state_normalises_the_root_quaternion(pd_env):
+    qpos, qvel = pd_env.get_state()
+    qpos[3:7] = [2.0, 0.0, 0.0, 0.0]
+    pd_env.set_state(qpos, qvel)
+    np.testing.assert_allclose(pd_env.get_state()[0][3:7], [1.0, 0.0, 0.0, 0.0])
+    qpos[3:7] = 0.0
+    with pytest.raises(ValueError, match="quaternion"):
+        pd_env.set_state(qpos, qvel)
+
+
+def test_fall_start_moves_the_body_the_way_it_leans(pd_env):
+    for seed in range(5):
+        pd_env.reset(seed=seed, init="fall")
+        qpos, qvel = pd_env.get_state()
+        torso_up = pd_env.features().torso_xmat[0].reshape(3, 3)[:, 2]  # the torso's z axis in the world
+        assert np.dot(torso_up[:2], qvel[:2]) > 0

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import sim
-from sim.poses import GROUND_TOLERANCE, MAX_PENETRATION, _model
+from sim.humanoid import kinematic_model
+from sim.poses import GROUND_TOLERANCE, MAX_PENETRATION
 from sim.humanoid import lowest_point
 
 import mujoco
@@ -24,7 +25,7 @@ def test_pose_is_valid(name):
     assert qpos.shape == (28,) and np.all(qvel == 0)
     assert sim.validate_pose(qpos) == []
     # The checks themselves, spelled out.
-    m = _model()
+    m = kinematic_model()
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
     mujoco.mj_forward(m, d)

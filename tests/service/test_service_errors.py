@@ -34,8 +34,11 @@ OBS = [0.0] * 67
         ("/infer/reward", {"reward": "walk", "weighted": True, "method": "lstsq"}, "contradicts"),
         ("/infer/reward", {"reward": "stand", "method": "lstsq", "ridge": 0, "num_samples": 1}, "greater than 0"),
         ("/infer/reward", {"reward": "stand", "method": "lstsq", "ridge": 1e-30, "num_samples": 1}, "singular"),
-        ("/infer/reward", {"samples": {"next_obs": [OBS], "reward": [1.0]}, "method": "lstsq", "ridge": 1e-30},
-         "singular"),
+        (
+            "/infer/reward",
+            {"samples": {"next_obs": [OBS], "reward": [1.0]}, "method": "lstsq", "ridge": 1e-30},
+            "singular",
+        ),
         ("/infer/goal", {"pose": "flying"}, "known poses"),
         ("/infer/goal", {"qpos": [0.0] * 27}, "(28,)"),
         ("/infer/goal", {}, "exactly one"),

@@ -13,6 +13,7 @@ import torch
 from bfm_client import codec
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.responses import StreamingResponse
+from starlette.types import Receive, Scope, Send
 
 from service import library, tasks
 from service.deps import check_width, get_state, to_numpy
@@ -139,17 +140,29 @@ def _streamed(request: Request, state: ServiceState, plan: RolloutPlan) -> Strea
     state.rollouts.submit(job, channel.cancelled)  # before the response starts: a full pool is still a clean 503
 
     async def body():
-        try:
-            while True:
-                items = await channel.get_many(timeout=1.0)
-                if items:
-                    yield b"".join(data for data, _ in items)
-                    if items[-1][1]:
-                        return
-        finally:
-            channel.cancelled.set()  # the client went away (Starlette cancels us) or the stream ended
+        while True:
+            items = await channel.get_many(timeout=1.0)
+            if items:
+                yield b"".join(data for data, _ in items)
+                if items[-1][1]:
+                    return
 
-    return StreamingResponse(body(), media_type=codec.MSGPACK if msgpack else JSONL)
+    return _CancellingStream(channel.cancelled, body(), media_type=codec.MSGPACK if msgpack else JSONL)
+
+
+class _CancellingStream(StreamingResponse):
+    """Sets `cancelled` once the response is over, however it ends: streamed to the end, the client gone mid-way,
+    or gone before the body generator even started (whose own `finally` would then never run)."""
+
+    def __init__(self, cancelled: threading.Event, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.cancelled = cancelled
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            self.cancelled.set()
 
 
 async def _recorded(request: Request, state: ServiceState, plan: RolloutPlan) -> Response:

@@ -173,3 +173,43 @@ def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
         servers.__exit__(None, None, None)  # stops the server
         assert time.monotonic() - started < 5
     assert pool.in_flight == 0
+
+
+def test_a_client_gone_before_the_stream_starts_frees_the_worker(server):
+    import asyncio
+
+    # A server on ASGI spec 2.4 reports a client already gone by raising from send: Starlette then never starts
+    # the body generator, so the rollout must be cancelled by the response itself.
+    body = json.dumps({"z": Z, "steps": 300}).encode()  # more frames than the channel holds
+    scope = {
+        "type": "http",
+        "asgi": {"version": "3.0", "spec_version": "2.4"},
+        "http_version": "1.1",
+        "method": "POST",
+        "scheme": "http",
+        "path": "/rollout",
+        "raw_path": b"/rollout",
+        "query_string": b"",
+        "root_path": "",
+        "headers": [(b"content-type", b"application/json")],
+        "client": ("127.0.0.1", 1),
+        "server": ("127.0.0.1", 80),
+    }
+    messages = [{"type": "http.request", "body": body, "more_body": False}]
+
+    async def receive():
+        return messages.pop(0) if messages else {"type": "http.disconnect"}
+
+    async def send(message):
+        if message["type"] == "http.response.start":
+            raise OSError("the client is gone")
+
+    async def request_and_leave():
+        pool = server.app.state.service.rollouts
+        await server.app(scope, receive, send)
+        deadline = time.monotonic() + 2.0
+        while pool.in_flight > 0:
+            assert time.monotonic() < deadline, "a rollout whose client left holds its worker"
+            await asyncio.sleep(0.02)
+
+    asyncio.run(request_and_leave())

@@ -125,6 +125,16 @@ def _exactly_one(model: BaseModel, fields: tuple[str, ...]) -> None:
         raise ValueError(f"give exactly one of {list(fields)}, got {given or 'none'}")
 
 
+def _check_qvel(model: BaseModel) -> None:
+    if model.qvel is not None and model.qpos is None:
+        raise ValueError("qvel goes with qpos")
+
+
+def _check_method(weighted: bool, method: str | None) -> None:
+    if weighted and method not in (None, "weighted"):
+        raise ValueError(f"weighted=true contradicts method={method!r}")
+
+
 # ---- task inference ------------------------------------------------------------------------------------------
 
 
@@ -144,8 +154,7 @@ class RewardInference(Request):
 
     @model_validator(mode="after")
     def _method_agrees(self) -> RewardInference:
-        if self.weighted and self.method not in (None, "weighted"):
-            raise ValueError(f"weighted=true contradicts method={self.method!r}")
+        _check_method(self.weighted, self.method)
         return self
 
     @property
@@ -174,8 +183,7 @@ class GoalRequest(Request):
     @model_validator(mode="after")
     def _one_source(self) -> GoalRequest:
         _exactly_one(self, ("pose", "qpos", "obs"))
-        if self.qvel is not None and self.qpos is None:
-            raise ValueError("qvel goes with qpos")
+        _check_qvel(self)
         return self
 
 
@@ -246,8 +254,7 @@ class InitState(Request):
     @model_validator(mode="after")
     def _one_source(self) -> InitState:
         _exactly_one(self, ("pose", "qpos"))
-        if self.qvel is not None and self.qpos is None:
-            raise ValueError("qvel goes with qpos")
+        _check_qvel(self)
         return self
 
 
@@ -268,10 +275,11 @@ class RolloutRequest(Request):
     @model_validator(mode="after")
     def _one_task(self) -> RolloutRequest:
         _exactly_one(self, ("z", "reward", "goal", "tracking"))
-        if self.goal is not None and self.goal.obs is not None and self.goal.obs.ndim == 2 and len(self.goal.obs) > 1:
+        if self.goal is not None and any(
+            rows is not None and rows.ndim == 2 and len(rows) > 1 for rows in (self.goal.qpos, self.goal.obs)
+        ):
             raise ValueError("goal: a rollout takes one goal")
-        if self.weighted and self.method not in (None, "weighted"):
-            raise ValueError(f"weighted=true contradicts method={self.method!r}")
+        _check_method(self.weighted, self.method)
         return self
 
 

@@ -49,6 +49,11 @@ OBS = [0.0] * 67
         ("/rollout", {"z": Z, "reward": "walk"}, "exactly one"),
         ("/rollout", {"z": Z, "init": {"pose": "nope"}}, "known poses"),
         ("/rollout", {"z": [Z, Z], "steps": 3}, "per-step z"),
+        ("/rollout", {"goal": {"obs": [OBS, OBS]}, "steps": 2}, "one goal"),
+        ("/rollout", {"goal": {"qpos": [[0.0] * 28] * 2}, "steps": 2}, "one goal"),
+        ("/rollout", {"goal": {"pose": "t_pose", "qvel": [0.0] * 27}}, "qvel goes with qpos"),
+        ("/rollout", {"z": Z, "init": {"pose": "t_pose", "qvel": [0.0] * 27}}, "qvel goes with qpos"),
+        ("/rollout", {"reward": "walk", "weighted": True, "method": "plain"}, "contradicts"),
     ],
 )
 def test_bad_input_is_422_with_a_useful_message(client, path, body, needle):

@@ -53,6 +53,8 @@ def reward_from_samples(state: ServiceState, samples: RewardSamples, how: Reward
         raise bad_input(
             f"samples.reward: expected {next_obs.shape[0]} values (one per next_obs row), got {samples.reward.shape[0]}"
         )
+    if not np.any(samples.reward):
+        raise bad_input("samples.reward: all samples are zero; z has no direction")
     if how.resolved_method == "lstsq":
         z = _lstsq(model.infer_reward_lstsq, next_obs, samples.reward, ridge=how.ridge)
     else:
@@ -77,7 +79,7 @@ def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> I
     reward = reward_fn(features).astype(np.float32)
     if not np.isfinite(reward).all():
         raise bad_input(f"reward {spec} is not finite on some buffer states")
-    if how.resolved_method != "lstsq" and not np.any(reward):
+    if not np.any(reward):  # every method: a zero reward asks for nothing (lstsq would answer z = 0)
         raise bad_input(f"reward {spec} is zero on every buffer state used, so it gives z no direction")
     return InferredZ(_from_weights(state, embeddings, reward, how), how.resolved_method, len(rows), "buffer")
 

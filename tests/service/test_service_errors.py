@@ -32,6 +32,12 @@ OBS = [0.0] * 67
         ("/infer/reward", {"reward": "walk", "samples": {"next_obs": [OBS], "reward": [1.0]}}, "exactly one"),
         ("/infer/reward", {"samples": {"next_obs": [OBS], "reward": [1.0, 2.0]}}, "one per next_obs row"),
         ("/infer/reward", {"reward": "walk", "weighted": True, "method": "lstsq"}, "contradicts"),
+        ("/infer/reward", {"samples": {"next_obs": [OBS, OBS], "reward": [0.0, 0.0]}}, "all samples are zero"),
+        (
+            "/infer/reward",
+            {"samples": {"next_obs": [OBS], "reward": [0.0]}, "method": "lstsq"},
+            "all samples are zero",
+        ),
         ("/infer/reward", {"reward": "stand", "method": "lstsq", "ridge": 0, "num_samples": 1}, "greater than 0"),
         ("/infer/reward", {"reward": "stand", "method": "lstsq", "ridge": 1e-30, "num_samples": 1}, "singular"),
         (

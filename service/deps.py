@@ -1,4 +1,4 @@
-"""Shared dependencies of the routers: the loaded state, the settings, run-time shape checks, conversions.
+"""Shared dependencies of the routers: the loaded state, run-time shape checks, conversions.
 
 The dependencies are `async def` on purpose: FastAPI runs plain `def` dependencies on its thread pool, which
 would cost a thread hop per request and grow threads under load.
@@ -8,11 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from fastapi import Request
 from starlette.requests import HTTPConnection
 
 from service.errors import ServiceError, bad_input
-from service.settings import Settings
 from service.state import ServiceState
 
 
@@ -21,10 +19,6 @@ async def get_state(connection: HTTPConnection) -> ServiceState:
     if state is None:
         raise ServiceError(503, "the model is still loading", headers={"Retry-After": "1"})
     return state
-
-
-async def get_settings(request: Request) -> Settings:
-    return request.app.state.settings
 
 
 def to_numpy(tensor: torch.Tensor) -> np.ndarray:

@@ -34,7 +34,11 @@ class Settings(BaseSettings):
     act_batch_window_ms: float = Field(1.0, ge=0.0, le=100.0, description="how long /act waits to batch others")
     act_max_batch_rows: int = Field(4096, ge=1, le=65_536, description="rows that end a batching window early")
     api_key: SecretStr | None = Field(None, description="if set, every route but health needs X-API-Key")
-    max_body_bytes: int = Field(64 * 2**20, ge=1024, description="request bodies (and WS messages) above are 413")
+    max_body_bytes: int = Field(
+        64 * 2**20,
+        ge=1024,
+        description="request bodies above are 413; a larger WebSocket message closes the stream with code 1009",
+    )
     graceful_shutdown_s: float = Field(10.0, ge=0, le=3600, description="on stop, how long open streams may finish")
     retry_after_s: int = Field(1, ge=1, le=3600, description="Retry-After of a 503 when the rollout pool is full")
 

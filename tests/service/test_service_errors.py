@@ -116,6 +116,15 @@ def test_api_key_protects_everything_but_health(strict_server, strict_client):
     assert strict_client.post("/act", json={"obs": OBS, "z": Z}).status_code == 200
 
 
+def test_an_oversized_websocket_message_closes_the_stream_with_1009(strict_server):
+    url = strict_server.url.replace("http", "ws") + "/act/stream"
+    with connect(url, additional_headers={"X-API-Key": "test-key-0123456789"}) as ws:
+        ws.send(json.dumps({"obs": [0.0] * 20_000, "z": Z}))  # over the strict server's 64 KiB max_body_bytes
+        with pytest.raises(ConnectionClosed) as closed:
+            ws.recv(timeout=10)
+    assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
+
+
 def test_websocket_needs_the_api_key(strict_server):
     url = strict_server.url.replace("http", "ws") + "/act/stream"
     with pytest.raises((ConnectionClosed, Exception)):

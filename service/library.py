@@ -6,6 +6,8 @@ caller must not be able to do).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 import sim
@@ -13,7 +15,13 @@ from service.errors import bad_input
 from sim import motions
 
 
-def reward(spec: dict) -> sim.Reward:
+def reward(spec: dict, backend: Any) -> sim.Reward:
+    """The reward `spec` names, if `backend` can compute it (rewards are read from its reward features)."""
+    if not hasattr(backend, "features"):
+        raise bad_input(
+            f"backend {backend.spec()['id']!r} computes no reward features, so named rewards ('reward', 'score') "
+            "are not available on it; give z, a goal, a motion or your own reward samples"
+        )
     try:
         return sim.parse_reward(spec)
     except (ValueError, TypeError, KeyError, RecursionError) as error:

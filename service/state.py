@@ -94,7 +94,9 @@ def load_state(settings: Settings) -> ServiceState:
             f"checkpoint {path} does not match its backend {spec}: model obs/action dims "
             f"{model.obs_dim}/{model.action_dim}, backend {backend.obs_dim}/{backend.action_dim}"
         )
-    buffer = None if arrays is None else _cache_buffer(model, backend, arrays, path)
+    buffer = None
+    if arrays is not None and hasattr(backend, "extract_features"):  # relabelling needs reward features (not HumEnv)
+        buffer = _cache_buffer(model, backend, arrays, path)
     # Start-up's big B pass used every core; serving's one-row passes are slower with intra-op threads.
     torch.set_num_threads(settings.torch_threads)
     state = ServiceState(settings, model, backend, buffer, _sha256(Path(path) / WEIGHTS_FILE))

@@ -63,7 +63,7 @@ def reward_from_samples(state: ServiceState, samples: RewardSamples, how: Reward
 
 
 def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> InferredZ:
-    reward_fn = library.reward(spec)
+    reward_fn = library.reward(spec, state.backend)
     buffer = state.buffer
     if buffer is None:
         raise bad_input(

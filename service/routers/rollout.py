@@ -94,7 +94,7 @@ def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
         init=_init(state, body, clip),
         seed=body.seed,
         mean=body.mean,
-        score=None if spec is None else library.reward(spec),
+        score=None if spec is None else library.reward(spec, state.backend),
         task=task,
     )
 

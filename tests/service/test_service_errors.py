@@ -187,3 +187,41 @@ def test_a_bug_is_a_json_500_without_traceback_and_the_connection_survives(clien
     assert answer.json() == {"detail": "internal error; the server log has the details"}
     assert "leak" not in answer.text and "Traceback" not in answer.text
     assert client.get("/healthz").status_code == 200  # same keep-alive connection
+
+
+class _NoFeatures:
+    """A backend like HumEnv's: the same simulation, but no reward features."""
+
+    def __init__(self, backend):
+        self._backend = backend
+
+    def __getattr__(self, name):
+        if name in ("features", "extract_features"):
+            raise AttributeError(name)
+        return getattr(self._backend, name)
+
+    def spec(self):
+        return {"id": "humenv"}
+
+
+def test_a_backend_without_reward_features_refuses_named_rewards_and_lists_no_dmc_names(tiny_checkpoint):
+    import httpx
+
+    from service.settings import Settings
+    from service.testing import serve_in_thread
+
+    with serve_in_thread(Settings(checkpoint=tiny_checkpoint, port=0)) as server:
+        state = server.app.state.service
+        state.backend = _NoFeatures(state.backend)
+        with httpx.Client(base_url=server.url) as client:
+            for path, body in [
+                ("/infer/reward", {"reward": "walk"}),
+                ("/rollout", {"reward": "walk", "steps": 2}),
+                ("/rollout", {"z": Z, "score": "walk", "steps": 2}),
+            ]:
+                answer = client.post(path, json=body)
+                assert answer.status_code == 422, (path, body, answer.text)
+                assert "no reward features" in answer.json()["detail"]
+            assert client.post("/rollout", json={"z": Z, "steps": 2}).status_code == 200
+            info = client.get("/model").json()
+            assert info["poses"] == [] and info["clips"] == []

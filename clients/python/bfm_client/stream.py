@@ -65,14 +65,20 @@ _FAILURES = (OSError, TimeoutError, WebSocketException)
 class _Stream:
     def __init__(self, url: str, headers: dict[str, str], timeout: float, retries: int, wire: str, z: Any, mean: bool):
         self.url, self.headers, self.timeout, self.retries, self.wire = url, headers, timeout, retries, wire
-        self._z, self._mean = z, (None if mean else False)  # sent once, with the first frame
+        # Pending z and mean: sent with every frame until a reply shows the server took them (it drops them
+        # with a frame it refuses), then remembered by the server.
+        self._z, self._mean = z, (None if mean else False)
         self.step = 0  # actions received so far
 
     def _frame(self, obs: Any, z: Any, mean: bool | None) -> str | bytes:
-        z = self._z if z is None else z
-        mean = self._mean if mean is None else mean
+        self._z = self._z if z is None else z
+        self._mean = self._mean if mean is None else mean
+        return encode_frame(obs, self._z, self._mean, self.wire)
+
+    def _acted(self, action: np.ndarray) -> np.ndarray:
         self._z = self._mean = None
-        return encode_frame(obs, z, mean, self.wire)
+        self.step += 1
+        return action
 
     def _retry(self, error: Exception, attempt: int) -> bool:
         # Opening the connection is safe to retry (nothing was acted yet) unless the server refused it.
@@ -101,8 +107,7 @@ class ActStream(_Stream):
             action = decode_reply(self._ws.recv(timeout=self.timeout))
         except _FAILURES as error:
             raise ws_error(error) from error
-        self.step += 1
-        return action
+        return self._acted(action)
 
     def __exit__(self, *exc: object) -> None:
         self._ws.close()
@@ -129,8 +134,7 @@ class AsyncActStream(_Stream):
             action = decode_reply(await asyncio.wait_for(self._ws.recv(), self.timeout))
         except _FAILURES as error:
             raise ws_error(error) from error
-        self.step += 1
-        return action
+        return self._acted(action)
 
     async def __aexit__(self, *exc: object) -> None:
         await self._ws.close()

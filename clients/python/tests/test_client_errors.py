@@ -115,11 +115,23 @@ def test_timeouts():
             client.ready()
 
 
+def test_a_refused_first_frame_does_not_lose_z(client):
+    with client.act_stream(np.zeros(16)) as stream:
+        with pytest.raises(ServerError, match="NaN"):
+            stream.send(np.full(67, np.nan))  # refused by validation: the server drops this frame's z
+        assert stream.send(np.zeros(67)).shape == (21,)
+        assert stream.send(np.zeros(67)).shape == (21,) and stream.step == 2
+
+
 def test_async_errors(server):
     async def session():
         async with AsyncClient(server.url) as client:
             with pytest.raises(ServerError, match="unknown clip"):
                 await client.infer_tracking("nope")
+            async with client.act_stream(np.zeros(16)) as stream:
+                with pytest.raises(ServerError, match="NaN"):
+                    await stream.send(np.full(67, np.nan))
+                assert (await stream.send(np.zeros(67))).shape == (21,)
         async with AsyncClient(f"http://127.0.0.1:{_closed_port()}", retries=0) as client:
             with pytest.raises(ConnectionFailed):
                 await client.model_info()

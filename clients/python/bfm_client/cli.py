@@ -75,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     tracking.add_argument("--clip", required=True, help="library clip name")
     for p in (reward, goal, tracking):
         p.add_argument("--out", metavar="FILE.npy", help="save z there (default: print the answer as JSON)")
-    rollout = _parser("rollout", sub, "run a rollout on the server; save a rerun .rrd and/or the frames", [common])
+    rollout = _parser("rollout", sub, "run a rollout on the server; save a rerun .rrd or the frames", [common])
     _task_options(rollout, rollout=True)
     rollout.add_argument("--steps", type=int, help="control steps (default: the clip's length or 200)")
     rollout.add_argument("--seed", type=int, help="seed of the initial state and noise")

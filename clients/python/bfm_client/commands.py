@@ -15,6 +15,7 @@ import numpy as np
 
 from bfm_client import progress
 from bfm_client.client import Client
+from bfm_client.errors import BFMError
 from bfm_client.results import Frame
 from bfm_client.rewards import combine, term
 
@@ -117,6 +118,8 @@ def infer(client: Client, args: argparse.Namespace) -> int:
 
 
 def rollout(client: Client, args: argparse.Namespace) -> int:
+    if args.rrd and args.jsonl:
+        raise SystemExit("bfm rollout: --rrd and --jsonl would run two different simulations: give one of them")
     init = args.init if args.init in ("default", "random", "fall") else {"pose": args.init}
     task = dict(z=args.z and np.load(args.z), reward=reward_of(args), goal=args.goal, tracking=args.clip,
                 steps=args.steps, seed=args.seed, init=init, score=args.score, weighted=args.weighted)
@@ -126,26 +129,28 @@ def rollout(client: Client, args: argparse.Namespace) -> int:
             future = pool.submit(client.record, args.rrd, **task)
             path = progress.wait(future, f"simulating and recording on {client.base_url}", disable=args.quiet)
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB); open it with: rerun {path}", file=sys.stderr)
-    if args.jsonl or not args.rrd:
-        bar = progress.bar(args.steps, "rollout", disable=args.quiet)
-        out = open(args.jsonl, "w") if args.jsonl else None
-        try:
-            for item in client.rollout(**task):
-                if out:
-                    out.write(json.dumps(item.to_json()) + "\n")
-                if isinstance(item, Frame):
-                    bar.update(1)
-                else:
-                    summary = item
-        finally:
-            bar.close()
+        return 0
+    bar = progress.bar(args.steps, "rollout", disable=args.quiet)
+    out = open(args.jsonl, "w") if args.jsonl else None
+    summary = None
+    try:
+        for item in client.rollout(**task):
             if out:
-                out.close()
-        print(json.dumps(summary.to_json()))
-        if args.jsonl:
-            print(f"wrote {args.jsonl}", file=sys.stderr)
-        return 0 if summary.status == "done" else 1
-    return 0
+                out.write(json.dumps(item.to_json()) + "\n")
+            if isinstance(item, Frame):
+                bar.update(1)
+            else:
+                summary = item
+    finally:
+        bar.close()
+        if out:
+            out.close()
+    if summary is None:
+        raise BFMError("the rollout stream ended without a summary (the server stopped mid-way; its log says why)")
+    print(json.dumps(summary.to_json()))
+    if args.jsonl:
+        print(f"wrote {args.jsonl}", file=sys.stderr)
+    return 0 if summary.status == "done" else 1
 
 
 def run(args: argparse.Namespace) -> int:

@@ -71,6 +71,17 @@ def test_info_infer_rollout_and_errors(server, capsys, tmp_path):
     assert "422: unknown clip 'nope'" in capsys.readouterr().err
 
 
+def test_rollout_runs_one_simulation_and_needs_its_summary(capsys, monkeypatch, tmp_path):
+    from bfm_client import Client
+
+    url = ["--url", "http://127.0.0.1:9"]  # nothing is sent: the rollout itself is replaced below
+    with pytest.raises(SystemExit, match="two different simulations"):
+        cli.main(["rollout", "--goal", "t_pose", "--rrd", str(tmp_path / "r.rrd"), "--jsonl", str(tmp_path / "f.jsonl"), *url])
+    monkeypatch.setattr(Client, "rollout", lambda self, **task: iter([]))  # a stream cut before its summary
+    assert cli.main(["rollout", "--goal", "t_pose", "--quiet", *url]) == 1
+    assert "ended without a summary" in capsys.readouterr().err
+
+
 def test_api_key_flag(locked_server, capsys):
     url = ["--url", locked_server.url]
     assert cli.main(["info", *url]) == 1 and "401" in capsys.readouterr().err

@@ -222,8 +222,9 @@ def plot_log(log_file: Path, png: Path) -> None:
     records = [json.loads(line) for line in log_file.read_text().splitlines()] if log_file.is_file() else []
     losses = [r for r in records if "fb_loss" in r]
     evals = [r for r in records if "eval" in r]
-    keys = ["fb_loss", "ortho_loss", "q_loss", "actor_q", "actor_bc", "fall_fraction"]
-    fig, axes = plt.subplots(1, len(keys) + 1, figsize=(4 * (len(keys) + 1), 3.2))
+    keys = ["fb_loss", "ortho_loss", "q_loss", "actor_q", "actor_bc", "fall_fraction", "recent_torso_height"]
+    fig, grid = plt.subplots(2, (len(keys) + 2) // 2, figsize=(3.6 * ((len(keys) + 2) // 2), 6))
+    axes = grid.flatten()
     for ax, key in zip(axes, keys):
         ax.plot([r["updates"] for r in losses], [r.get(key, np.nan) for r in losses])
         ax.set_title(key)
@@ -231,7 +232,10 @@ def plot_log(log_file: Path, png: Path) -> None:
     for name in (evals[0]["eval"] if evals else {}):
         axes[-1].plot([r["updates"] for r in evals], [r["eval"][name] for r in evals], marker="o", label=name)
     axes[-1].set_title("quick evaluation")
-    axes[-1].legend(fontsize=7)
+    if evals:
+        axes[-1].legend(fontsize=7)
+    else:
+        axes[-1].text(0.5, 0.5, "none in this run\n(--eval-every 0)", ha="center", va="center")
     fig.tight_layout()
     fig.savefig(png, dpi=80)
     plt.close(fig)

@@ -419,6 +419,7 @@ def evaluate(checkpoint_path: str | Path, config: EvalConfig | dict | None = Non
     if config.write:
         (folder / "eval.json").write_text(json.dumps(results, indent=1))
         (folder / "eval.md").write_text(markdown(results))
+        record_scores(folder, results["summary"])
     return results
 
 
@@ -435,6 +436,13 @@ def _evaluate(folder: Path, bfm: model.BFM, engine: Engine, config: EvalConfig) 
                        for name in config.start_sets},
         "tracking": evaluate_tracking(engine, config),
     }
+
+
+def record_scores(folder: Path, summary: dict[str, float]) -> None:
+    """Keep the evaluation's summary in the checkpoint's own metadata, so that it travels with the model."""
+    file = folder / model.checkpoint.METADATA_FILE
+    metadata = json.loads(file.read_text()) if file.is_file() else {}
+    file.write_text(json.dumps(metadata | {"scores": summary}, indent=2))
 
 
 def summarize(results: dict[str, Any]) -> dict[str, float]:

@@ -4,12 +4,11 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 import model
 import sim
-from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig, ModelConfig
 from training.evaluate import EvalConfig, evaluate, main, method_stats
+from training.synthetic import synthetic_checkpoint
 
 STEPS = 20
 CONFIG = EvalConfig.quick(episode_length=STEPS, random_z=4, goal_states=2, tracking_trajectories=2,
@@ -19,26 +18,7 @@ CONFIG = EvalConfig.quick(episode_length=STEPS, random_z=4, goal_states=2, track
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """A random tiny FB model on the pd backend, with an inference buffer of states from random actions."""
-    env = sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.3})
-    torch.manual_seed(0)
-    hidden = dict(hidden_dim=32, hidden_layers=1)
-    config = ModelConfig(obs_dim=env.obs_dim, action_dim=env.action_dim, seq_length=4, archi=ArchiConfig(
-        z_dim=8, f=ForwardConfig(**hidden), b=BackwardConfig(hidden_dim=32), actor=ActorConfig(**hidden)))
-    folder = tmp_path_factory.mktemp("ckpt") / "tiny"
-    model.BFM(config, model.FBNetworks(config), {"backend": env.spec()}).save(folder)
-    rng = np.random.default_rng(0)
-    rows = {"qpos": [], "qvel": [], "ctrl": [], "action": []}
-    for episode in range(4):
-        env.reset(seed=episode, init="default" if episode % 2 else "random")
-        for _ in range(75):
-            action = rng.uniform(-1, 1, env.action_dim)
-            env.step(action)
-            for name, value in zip(rows, (*env.get_state(), env.ctrl, action)):
-                rows[name].append(value)
-    model.save_inference_buffer(folder, {
-        "qpos": np.array(rows["qpos"], np.float32), "qvel": np.array(rows["qvel"], np.float32),
-        "ctrl": np.array(rows["ctrl"], np.float16), "action": np.array(rows["action"], np.float16)})
-    return folder
+    return synthetic_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny", buffer_states=300)
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +36,7 @@ def test_writes_json_and_markdown(checkpoint, results):
     summary = on_disk["summary"]  # flat scalars for the trainer's log
     assert all(isinstance(v, (int, float)) and np.isfinite(v) for v in summary.values())
     assert 0 <= summary["standing/reward/zero_shot"] <= 1 and "tracking_joint/zero_shot" in summary
+    assert model.load(checkpoint).metadata["scores"] == summary  # the scores travel with the model
 
 
 def test_every_library_reward_against_every_baseline(results):

@@ -163,7 +163,10 @@ class BFM:
         b = as_batch(embeddings, "embeddings", self.z_dim, self.device).double()
         r = as_rewards(reward, b.shape[0], self.device).double()
         gram = b.T @ b + ridge * torch.eye(self.z_dim, dtype=torch.float64, device=self.device)  # z_dim x z_dim
-        z = torch.linalg.solve(gram, b.T @ r)  # z_dim; float64 keeps an ill-conditioned B from losing digits
+        try:
+            z = torch.linalg.solve(gram, b.T @ r)  # z_dim; float64 keeps an ill-conditioned B from losing digits
+        except torch.linalg.LinAlgError:
+            raise ValueError("the least-squares system is singular: use more samples or a larger ridge") from None
         return self._task_z(z.float())[0]
 
     @torch.inference_mode()

@@ -26,20 +26,12 @@ class InferredZ:
     source: str | None = None
 
 
-def _lstsq(solve, *args, ridge: float) -> torch.Tensor:
-    """The model's ridge regression; a singular system (too few samples for the ridge) is the request's doing."""
-    try:
-        return solve(*args, ridge=ridge)
-    except torch.linalg.LinAlgError:
-        raise bad_input("the least-squares system is singular: use more samples or a larger ridge") from None
-
-
 def _from_weights(
     state: ServiceState, embeddings: torch.Tensor, reward: np.ndarray, how: RewardInference
 ) -> np.ndarray:
     model, method = state.model, how.resolved_method
     if method == "lstsq":
-        z = _lstsq(model.infer_reward_lstsq_from_embeddings, embeddings, reward, ridge=how.ridge)
+        z = model.infer_reward_lstsq_from_embeddings(embeddings, reward, ridge=how.ridge)
     else:
         z = model.infer_reward_from_embeddings(embeddings, reward, weighted=method == "weighted")
     return to_numpy(z)
@@ -56,7 +48,7 @@ def reward_from_samples(state: ServiceState, samples: RewardSamples, how: Reward
     if not np.any(samples.reward):
         raise bad_input("samples.reward: all samples are zero; z has no direction")
     if how.resolved_method == "lstsq":
-        z = _lstsq(model.infer_reward_lstsq, next_obs, samples.reward, ridge=how.ridge)
+        z = model.infer_reward_lstsq(next_obs, samples.reward, ridge=how.ridge)
     else:
         z = model.infer_reward(next_obs, samples.reward, weighted=how.resolved_method == "weighted")
     return InferredZ(to_numpy(z), how.resolved_method, len(next_obs), "samples")

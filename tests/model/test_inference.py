@@ -134,6 +134,7 @@ def test_q_value_is_ensemble_mean_of_dot_product(bfm):
         (lambda m: m.forward(np.zeros((2, 12)), np.ones(8), np.zeros((3, 5))), "action: expected 2 rows"),
         (lambda m: m.infer_reward_lstsq(np.zeros((3, 12)), np.ones(3), ridge=-1), "ridge: expected"),
         (lambda m: m.sample_z(0), "n: expected a positive count"),
+        (lambda m: m.infer_reward_lstsq_from_embeddings(np.zeros((1, 8)), np.ones(1), ridge=0.0), "system is singular"),
         (lambda m: m.backward(torch.zeros(2, 12, dtype=torch.complex64)), "obs: expected a real numeric array"),
     ],
 )

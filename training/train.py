@@ -51,15 +51,17 @@ def record_motions(cfg: TrainConfig, env, rng: np.random.Generator) -> list[dict
     return episodes
 
 
-def motion_transitions(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """The motions as buffer transitions (next physics state included, ctrl where the script recorded it)."""
-    def cat(key, first):
-        return np.concatenate([e[key][1:] if first else e[key] for e in episodes]).astype(np.float32)
-    obs = np.concatenate([e["obs"][:-1] for e in episodes]).astype(np.float32)
-    action = cat("action", False)
-    ctrl = cat("ctrl", False) if all("ctrl" in e for e in episodes) else np.zeros_like(action)
-    return {"obs": obs, "action": action, "next_obs": cat("obs", True), "next_qpos": cat("qpos", True),
-            "next_qvel": cat("qvel", True), "ctrl": ctrl}
+def motion_transitions(episodes: list[dict[str, np.ndarray]], motions: MotionSet) -> dict[str, np.ndarray]:
+    """The motions as buffer rows: the MotionSet's transitions plus each next physics state.
+
+    The scripts record no ctrl, so relabelling sees zero control on these rows (the suite's small-control factor 1).
+    """
+    def next_state(key: str) -> np.ndarray:
+        return np.concatenate([e[key][1:] for e in episodes]).astype(np.float32)
+
+    action = motions.action.numpy()
+    return {"obs": motions.obs.numpy(), "action": action, "next_obs": motions.next_obs.numpy(),
+            "next_qpos": next_state("qpos"), "next_qvel": next_state("qvel"), "ctrl": np.zeros_like(action)}
 
 
 def git_commit() -> str:
@@ -91,8 +93,8 @@ class Run:
         self.motion_episodes = record_motions(cfg, sim.make_backend(backend_spec(cfg)), self.rng) if cfg.bc_coef > 0 or cfg.motion_z_ratio > 0 else []
         self.motions = MotionSet.from_episodes(self.motion_episodes, cfg.seq_length) if self.motion_episodes else None
         if not self.resume():
-            if self.motion_episodes:
-                self.buffer.add(**motion_transitions(self.motion_episodes))
+            if self.motions is not None:
+                self.buffer.add(**motion_transitions(self.motion_episodes, self.motions))
             (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
     # -- the loop -------------------------------------------------------------------------------------------------

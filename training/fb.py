@@ -226,4 +226,9 @@ class FBAgent:
         self.target_forward.load_state_dict(state["target_forward"])
         self.fb_optimizer.load_state_dict(state["fb_optimizer"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        # The configured rates win over the snapshot's, so that a resumed (or forked) run can change them.
+        for group, lr in zip(self.fb_optimizer.param_groups, (self.cfg.lr_f, self.cfg.lr_b)):
+            group["lr"] = lr
+        for group in self.actor_optimizer.param_groups:
+            group["lr"] = self.cfg.lr_actor
         self.updates = state["updates"]

@@ -212,7 +212,18 @@ class Run:
         self.env_steps, self.wall_s, self.best_score = state["env_steps"], state["wall_s"], state["best_score"]
         self.rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
+        self._record_config_change()
         return True
+
+    def _record_config_change(self) -> None:
+        """A run resumed with other options logs what changed, and config.json becomes the options in force."""
+        file = self.dir / "config.json"
+        previous = json.loads(file.read_text()) if file.is_file() else {}
+        current = self.cfg.to_dict()
+        changed = {k: [previous.get(k), v] for k, v in current.items() if previous.get(k) != v}
+        if changed:
+            self.log({"config_changed": changed})
+            file.write_text(json.dumps(current, indent=2))
 
 
 def plot_log(log_file: Path, png: Path) -> None:

@@ -1,5 +1,7 @@
 """The trainer on tiny configs: the FB loss goes down, runs resume, and exports load as frozen models."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -60,6 +62,16 @@ def test_resume_continues_from_the_snapshot(tmp_path):
     np.testing.assert_array_equal(resumed.buffer.arrays["obs"][:buffer_size], first.buffer.arrays["obs"][:buffer_size])
     resumed.train()
     assert resumed.agent.updates == 25 and model.load(tmp_path / "run" / "checkpoint").metadata["training"]["updates"] == 25
+
+
+def test_a_resumed_run_takes_changed_learning_rates_and_logs_the_change(tmp_path):
+    Run(tiny(tmp_path, total_updates=5)).train()
+    forked = Run(tiny(tmp_path, total_updates=5, lr_b=3e-5))
+    assert [g["lr"] for g in forked.agent.fb_optimizer.param_groups] == [1e-4, 3e-5]
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert log[-1] == {"updates": 5, "env_steps": forked.env_steps, "wall_s": round(forked.wall_s, 1),
+                       "config_changed": {"lr_b": [1e-4, 3e-5]}}
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["lr_b"] == 3e-5
 
 
 def test_unknown_option_is_rejected():

@@ -1,8 +1,9 @@
 """Online data collection: a set of simulators stepped together, acting with pi(s, z) for sampled z.
 
 Each env holds its z for `z_resample_steps` steps, explores with smooth (AR(1)) Gaussian noise, and restarts
-from a mix of start states; an episode that began upright ends once the head drops below `fall_head_height`,
-so the buffer is not flooded with lying-on-the-floor states that nothing learns from.
+from a mix of start states. An episode from `default` or `fall` ends once the head drops below
+`fall_head_height`, so falls do not flood the buffer with lying states; one from `random` (the suite's fallen
+reset, dropped from 1.5 m) runs its full length: it is the data for getting up.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ class Collector:
         self.noise = np.zeros((cfg.num_envs, self.envs[0].action_dim), np.float32)
         self.z = torch.zeros(cfg.num_envs, cfg.z_dim)
         self.steps = np.zeros(cfg.num_envs, int)
-        self.upright_start = np.zeros(cfg.num_envs, bool)
+        self.ends_on_fall = np.zeros(cfg.num_envs, bool)
         self.episodes = 0
         self.falls = 0
         for i in range(cfg.num_envs):
@@ -34,7 +35,8 @@ class Collector:
         names, weights = zip(*self.cfg.init_mix.items())
         init = self.rng.choice(names, p=np.asarray(weights) / sum(weights))
         self.obs[i] = self.envs[i].reset(seed=int(self.rng.integers(2**31)), init=str(init))
-        self.upright_start[i] = self.envs[i].features().head_height[0] > self.cfg.fall_head_height
+        # By the kind of start, not the head's height at reset: a `random` start is dropped from 1.5 m.
+        self.ends_on_fall[i] = init != "random"
         self.steps[i] = 0
         self.noise[i] = 0.0
         self.episodes += 1
@@ -65,7 +67,7 @@ class Collector:
                 batch[name].append(value)
             self.obs[i] = next_obs
             self.steps[i] += 1
-            fell = self.upright_start[i] and env.features().head_height[0] < cfg.fall_head_height
+            fell = self.ends_on_fall[i] and env.features().head_height[0] < cfg.fall_head_height
             self.falls += int(fell)
             if fell or self.steps[i] >= cfg.episode_length:
                 self._reset(i)

@@ -26,7 +26,7 @@ class TrainConfig:
     num_envs: int = 16
     episode_length: int = 300  # steps (40 Hz): 7.5 s
     init_mix: dict[str, float] = field(default_factory=lambda: {"default": 0.6, "random": 0.2, "fall": 0.2})
-    fall_head_height: float = 0.8  # an episode started upright ends when the head drops below this (m)
+    fall_head_height: float = 0.8  # a `default` or `fall` start ends when the head drops below this (m)
     # networks
     z_dim: int = 64
     hidden_dim: int = 256

@@ -1,0 +1,34 @@
+"""Data collection: which episodes end early on a fall, and what reaches the buffer."""
+
+import numpy as np
+import torch
+
+from training.buffer import ReplayBuffer
+from training.collect import Collector
+from training.config import TrainConfig
+
+
+def collect(init: str, steps: int) -> tuple[Collector, ReplayBuffer]:
+    cfg = TrainConfig(num_envs=2, episode_length=steps + 1, init_mix={init: 1.0})
+    collector = Collector(cfg, np.random.default_rng(0))
+    env = collector.envs[0]
+    dims = {"obs": env.obs_dim, "next_obs": env.obs_dim, "action": env.action_dim, "ctrl": env.nu,
+            "next_qpos": env.nq, "next_qvel": env.nv}
+    buffer = ReplayBuffer(10_000, dims)
+    for _ in range(steps):
+        collector.step(None, lambda n: torch.zeros(n, cfg.z_dim), buffer)
+    return collector, buffer
+
+
+def test_fallen_reset_episodes_run_their_full_length_on_the_floor():
+    # The suite's reset drops the body from 1.5 m: its head starts high, and the episode must not end at landing.
+    collector, buffer = collect("random", steps=60)
+    assert collector.episodes == 2 and collector.falls == 0
+    head = np.array([collector.envs[0].extract_features(q[None].astype(np.float64), v[None].astype(np.float64)).head_height[0]
+                     for q, v in zip(buffer.arrays["next_qpos"][-10:], buffer.arrays["next_qvel"][-10:])])
+    assert (head < 0.8).all()
+
+
+def test_a_start_that_topples_ends_at_the_fall():
+    collector, _ = collect("fall", steps=120)  # tilted 15-45 degrees with random actions: down within 3 s
+    assert collector.falls >= 2 and collector.episodes > 2

@@ -2,11 +2,14 @@
 
 import json
 
+import httpx
 import numpy as np
 import pytest
 import torch
 
 import model
+from service.settings import Settings
+from service.testing import free_port, serve_in_thread
 from training.config import TrainConfig
 from training.fb import FBAgent
 from training.train import Run
@@ -48,6 +51,23 @@ def test_run_exports_a_checkpoint_the_model_loads(tmp_path):
     assert action.shape == (1, 21)
     assert (tmp_path / "run" / "training.png").is_file()
     assert any('"fb_loss"' in line for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines())
+
+
+def test_the_service_serves_a_trained_checkpoint(tmp_path):
+    folder = Run(tiny(tmp_path)).train()
+    bfm = model.load(folder)
+    settings = Settings(checkpoint=str(folder), port=free_port(), max_steps=50, rollout_workers=1)
+    with serve_in_thread(settings) as server, httpx.Client(base_url=server.url, timeout=30) as client:
+        info = client.get("/model").json()
+        assert info["z_dim"] == 8 and info["backend"]["actuation"] == "pd" and info["inference_buffer_size"] == 200
+        inferred = client.post("/infer/reward", json={"reward": "stand"}).json()
+        assert inferred["source"] == "buffer" and inferred["num_samples"] == 200
+        z = inferred["z"]
+        obs = np.zeros(67, np.float32)
+        action = client.post("/act", json={"obs": obs.tolist(), "z": z}).json()["action"]
+        np.testing.assert_allclose(action, bfm.act(obs, np.asarray(z, np.float32)[None])[0], atol=1e-5)
+        rollout = client.post("/rollout", json={"z": z, "steps": 5})
+        assert rollout.status_code == 200 and len(rollout.text.splitlines()) == 6  # 5 frames and a summary
 
 
 def test_resume_continues_from_the_snapshot(tmp_path):

@@ -16,6 +16,7 @@ class TrainConfig:
     # run
     run_dir: str = "runs/default"  # snapshots, logs and checkpoints go here
     seed: int = 0
+    init_from: str = ""  # a checkpoint folder whose networks start this run (its buffer and optimisers start afresh)
     total_updates: int = 200_000
     minutes: float = 0.0  # stop after this wall time (0: no limit); the run can be resumed
     torch_threads: int = 1  # one thread per run is the most updates per core on a small CPU

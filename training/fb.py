@@ -220,6 +220,12 @@ class FBAgent:
             "updates": self.updates,
         }
 
+    def warm_start(self, bfm: BFM) -> None:
+        """Start from an exported model's networks (targets equal to them); the optimisers start afresh."""
+        self.networks.load_state_dict(bfm.networks.state_dict())
+        self.target_backward.load_state_dict(self.networks._backward_map.state_dict())
+        self.target_forward.load_state_dict(self.networks._forward_map.state_dict())
+
     def load_state_dict(self, state: dict) -> None:
         self.networks.load_state_dict(state["networks"])
         self.target_backward.load_state_dict(state["target_backward"])

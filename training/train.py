@@ -92,10 +92,21 @@ class Run:
         self.best_score = -np.inf
         self.motion_episodes = record_motions(cfg, sim.make_backend(backend_spec(cfg)), self.rng) if cfg.bc_coef > 0 or cfg.motion_z_ratio > 0 else []
         self.motions = MotionSet.from_episodes(self.motion_episodes, cfg.seq_length) if self.motion_episodes else None
+        self.warm_start_from = self._warm_start() if cfg.init_from else None
         if not self.resume():
             if self.motions is not None:
                 self.buffer.add(**motion_transitions(self.motion_episodes, self.motions))
             (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+
+    def _warm_start(self) -> dict:
+        """Networks from `init_from`; what that model's own training was goes into this run's metadata."""
+        source = model.load(self.cfg.init_from)
+        if source.config != self.agent.model_config:
+            raise ValueError(f"--init-from {self.cfg.init_from}: its model config differs from this run's "
+                             f"(z_dim, hidden sizes, seq_length and actor_std must match)")
+        self.agent.warm_start(source)
+        trained = source.metadata.get("training", {})
+        return {"checkpoint": self.cfg.init_from, **{k: trained.get(k) for k in ("updates", "env_steps", "wall_hours", "git_commit")}}
 
     # -- the loop -------------------------------------------------------------------------------------------------
 
@@ -166,7 +177,8 @@ class Run:
             "control_dt": env.control_dt,
             "training": {"config": cfg.to_dict(), "git_commit": git_commit(), "updates": self.agent.updates,
                          "env_steps": self.env_steps, "wall_hours": round(self.wall_s / 3600, 3),
-                         "dataset_size": self.buffer.size, "motion_transitions": len(self.motions or [])},
+                         "dataset_size": self.buffer.size, "motion_transitions": len(self.motions or []),
+                         "warm_start": self.warm_start_from},
         }
         bfm = self.agent.to_bfm(metadata)
         bfm.save(folder)

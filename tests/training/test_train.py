@@ -94,6 +94,19 @@ def test_a_resumed_run_takes_changed_learning_rates_and_logs_the_change(tmp_path
     assert json.loads((tmp_path / "run" / "config.json").read_text())["lr_b"] == 3e-5
 
 
+def test_a_run_can_start_from_an_exported_checkpoint(tmp_path):
+    source = Run(tiny(tmp_path / "a")).train()
+    weights = model.load(source).networks.state_dict()
+    warm = Run(tiny(tmp_path / "b", init_from=str(source), total_updates=3))
+    state = warm.agent.networks.state_dict()
+    assert all(torch.equal(state[k], weights[k]) for k in weights)
+    assert all(torch.equal(v, state[f"_backward_map.{k}"]) for k, v in warm.agent.target_backward.state_dict().items())
+    warm_start = model.load(warm.train()).metadata["training"]["warm_start"]
+    assert warm_start["checkpoint"] == str(source) and warm_start["updates"] == 20
+    with pytest.raises(ValueError, match="model config differs"):
+        Run(tiny(tmp_path / "c", init_from=str(source), z_dim=16))
+
+
 def test_unknown_option_is_rejected():
     with pytest.raises(ValueError, match="unknown training options"):
         TrainConfig.from_dict({"batch": 3})

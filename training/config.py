@@ -66,7 +66,7 @@ class TrainConfig:
     # bookkeeping
     log_every: int = 200
     snapshot_minutes: float = 5.0
-    eval_every: int = 0  # updates between quick evaluations (0: never)
+    eval_every: int = 5_000  # updates between quick evaluations, the best kept in best/ (0: never; ~40 s each)
     buffer_export_size: int = 50_000  # states shipped with the checkpoint for reward relabelling
 
     def to_dict(self) -> dict[str, Any]:

@@ -92,8 +92,10 @@ class Run:
         self.best_score = -np.inf
         self.motion_episodes = record_motions(cfg, sim.make_backend(backend_spec(cfg)), self.rng) if cfg.bc_coef > 0 or cfg.motion_z_ratio > 0 else []
         self.motions = MotionSet.from_episodes(self.motion_episodes, cfg.seq_length) if self.motion_episodes else None
-        self.warm_start_from = self._warm_start() if cfg.init_from else None
+        self.warm_start_from: dict | None = None  # the source of --init-from and its own training
         if not self.resume():
+            if cfg.init_from:
+                self.warm_start_from = self._warm_start()
             if self.motions is not None:
                 self.buffer.add(**motion_transitions(self.motion_episodes, self.motions))
             (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
@@ -209,6 +211,7 @@ class Run:
             "buffer": {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in self.buffer.state_dict().items()},
             "buffer_cursor": self.buffer.cursor, "env_steps": self.env_steps, "wall_s": self.wall_s, "best_score": self.best_score,
             "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+            "warm_start": self.warm_start_from,
         }
         tmp = self.dir / "snapshot.pt.tmp"
         torch.save(state, tmp)
@@ -224,6 +227,7 @@ class Run:
         self.env_steps, self.wall_s, self.best_score = state["env_steps"], state["wall_s"], state["best_score"]
         self.rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
+        self.warm_start_from = state.get("warm_start")  # what the run began from, even if that folder changed since
         self._record_config_change()
         return True
 

@@ -103,6 +103,9 @@ def test_a_run_can_start_from_an_exported_checkpoint(tmp_path):
     assert all(torch.equal(v, state[f"_backward_map.{k}"]) for k, v in warm.agent.target_backward.state_dict().items())
     warm_start = model.load(warm.train()).metadata["training"]["warm_start"]
     assert warm_start["checkpoint"] == str(source) and warm_start["updates"] == 20
+    Run(tiny(tmp_path / "a", total_updates=25)).train()  # the source changes after the warm start...
+    resumed = Run(tiny(tmp_path / "b", init_from=str(source), total_updates=4))
+    assert resumed.warm_start_from == warm_start  # ...and a resumed run still names what it began from
     with pytest.raises(ValueError, match="model config differs"):
         Run(tiny(tmp_path / "c", init_from=str(source), z_dim=16))
 

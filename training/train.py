@@ -2,6 +2,7 @@
 
     python -m training.train --run-dir runs/default --minutes 90
     python -m training.train --run-dir runs/default          # resumes from runs/default/snapshot.pt
+    python -m training.train --run-dir runs/next --init-from checkpoints/default   # starts from a model's networks
 
 Writes to the run folder: `log.jsonl` (losses, data statistics, quick evaluations), `snapshot.pt` (everything
 needed to resume, written atomically every few minutes), `checkpoint/` (the latest model in the public layout

@@ -21,11 +21,8 @@ from training.config import TrainConfig
 from training.fb import FBAgent
 
 
-def _filled_buffer(cfg: TrainConfig, collector: Collector, rng: np.random.Generator) -> ReplayBuffer:
-    env = collector.envs[0]
-    dims = {"obs": env.obs_dim, "next_obs": env.obs_dim, "action": env.action_dim, "ctrl": env.nu,
-            "next_qpos": env.nq, "next_qvel": env.nv}
-    buffer = ReplayBuffer(10_000, dims)
+def _filled_buffer(cfg: TrainConfig, collector: Collector) -> ReplayBuffer:
+    buffer = collector.new_buffer(10_000)
     while buffer.size < 2_000:
         collector.step(None, lambda n: torch.zeros(n, cfg.z_dim), buffer)
     return buffer
@@ -44,18 +41,17 @@ def measure(rounds: int, calls: int) -> dict:
     rng = np.random.default_rng(0)
     cfg = TrainConfig(bc_coef=0.0, motion_z_ratio=0.0)  # the prior's BC batch adds the same to every variant
     collector = Collector(cfg, rng)
-    buffer = _filled_buffer(cfg, collector, rng)
+    buffer = _filled_buffer(cfg, collector)
     env = collector.envs[0]
     eager = FBAgent(cfg, env.obs_dim, env.action_dim)
     compiled = _compiled(FBAgent(cfg, env.obs_dim, env.action_dim))
     batch_256 = buffer.sample(256, rng)
     batch_512 = buffer.sample(512, rng)
-    act = lambda obs, z: eager.act(obs, z)  # noqa: E731
     variants = {
         "update_256": lambda: eager.update(batch_256, None, rng),
         "update_512": lambda: eager.update(batch_512, None, rng),
         "update_256_compiled": lambda: compiled.update(batch_256, None, rng),
-        "env_step_16": lambda: collector.step(act, lambda n: torch.zeros(n, cfg.z_dim), buffer),
+        "env_step_16": lambda: collector.step(eager.act, lambda n: torch.zeros(n, cfg.z_dim), buffer),
     }
     # Each network meets several graphs (grad on and off, batch and single rows): let every one compile, untimed.
     torch._dynamo.config.recompile_limit = 64

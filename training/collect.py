@@ -31,6 +31,12 @@ class Collector:
         for i in range(cfg.num_envs):
             self._reset(i)
 
+    def new_buffer(self, capacity: int) -> ReplayBuffer:
+        """An empty buffer with room for what `step` records from these envs."""
+        env = self.envs[0]
+        return ReplayBuffer(capacity, {"obs": env.obs_dim, "next_obs": env.obs_dim, "action": env.action_dim,
+                                       "ctrl": env.nu, "next_qpos": env.nq, "next_qvel": env.nv})
+
     def _reset(self, i: int) -> None:
         names, weights = zip(*self.cfg.init_mix.items())
         init = self.rng.choice(names, p=np.asarray(weights) / sum(weights))

@@ -23,11 +23,9 @@ from tqdm import tqdm
 import model
 import sim
 from sim.scripts import motion_script_names, play_motion_script
-from training.buffer import ReplayBuffer
 from training.collect import Collector, backend_spec
 from training.config import TrainConfig
 from training.fb import FBAgent, MotionSet
-
 
 # Logged from each quick evaluation; the first one picks the best checkpoint.
 QUICK_EVAL_KEYS = ("standing/reward/zero_shot", "standing/reward/random_z", "standing/reward/zero_action",
@@ -85,9 +83,7 @@ class Run:
         self.collector = Collector(cfg, self.rng)
         env = self.collector.envs[0]
         self.agent = FBAgent(cfg, env.obs_dim, env.action_dim)
-        dims = {"obs": env.obs_dim, "next_obs": env.obs_dim, "action": env.action_dim, "ctrl": env.nu,
-                "next_qpos": env.nq, "next_qvel": env.nv}
-        self.buffer = ReplayBuffer(cfg.buffer_capacity, dims)
+        self.buffer = self.collector.new_buffer(cfg.buffer_capacity)
         self.env_steps = 0
         self.wall_s = 0.0
         self.best_score = -np.inf

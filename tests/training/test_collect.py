@@ -11,10 +11,7 @@ from training.config import TrainConfig
 def collect(init: str, steps: int) -> tuple[Collector, ReplayBuffer]:
     cfg = TrainConfig(num_envs=2, episode_length=steps + 1, init_mix={init: 1.0})
     collector = Collector(cfg, np.random.default_rng(0))
-    env = collector.envs[0]
-    dims = {"obs": env.obs_dim, "next_obs": env.obs_dim, "action": env.action_dim, "ctrl": env.nu,
-            "next_qpos": env.nq, "next_qvel": env.nv}
-    buffer = ReplayBuffer(10_000, dims)
+    buffer = collector.new_buffer(10_000)
     for _ in range(steps):
         collector.step(None, lambda n: torch.zeros(n, cfg.z_dim), buffer)
     return collector, buffer

@@ -5,4 +5,14 @@ from model.checkpoint import CheckpointError, load, load_inference_buffer, save,
 from model.config import ConfigError, ModelConfig
 from model.networks import FBNetworks
 
-__all__ = ["BFM", "CheckpointError", "ConfigError", "FBNetworks", "ModelConfig", "load", "load_inference_buffer", "save", "save_inference_buffer"]
+__all__ = [
+    "BFM",
+    "CheckpointError",
+    "ConfigError",
+    "FBNetworks",
+    "ModelConfig",
+    "load",
+    "load_inference_buffer",
+    "save",
+    "save_inference_buffer",
+]

@@ -40,10 +40,7 @@ class BFM:
         return save(self, path)
 
     def num_parameters(self) -> dict[str, int]:
-        return {
-            name: sum(p.numel() for p in module.parameters())
-            for name, module in self.networks.named_children()
-        }
+        return {name: sum(p.numel() for p in module.parameters()) for name, module in self.networks.named_children()}
 
     # -- networks ---------------------------------------------------------------------------------------------
 
@@ -136,7 +133,9 @@ class BFM:
         return self._task_z(z)[0]
 
     @torch.inference_mode()
-    def infer_reward_from_embeddings(self, embeddings: torch.Tensor, reward: object, weighted: bool = False) -> torch.Tensor:
+    def infer_reward_from_embeddings(
+        self, embeddings: torch.Tensor, reward: object, weighted: bool = False
+    ) -> torch.Tensor:
         """As `infer_reward`, from B(s') computed beforehand (a cached inference buffer): (z_dim,)."""
         b = as_batch(embeddings, "embeddings", self.z_dim, self.device)
         weights = self.reward_weights(as_rewards(reward, b.shape[0], self.device), weighted)
@@ -156,7 +155,9 @@ class BFM:
         return self.infer_reward_lstsq_from_embeddings(b, reward, ridge)
 
     @torch.inference_mode()
-    def infer_reward_lstsq_from_embeddings(self, embeddings: torch.Tensor, reward: object, ridge: float = 1e-3) -> torch.Tensor:
+    def infer_reward_lstsq_from_embeddings(
+        self, embeddings: torch.Tensor, reward: object, ridge: float = 1e-3
+    ) -> torch.Tensor:
         """As `infer_reward_lstsq`, from B(s') computed beforehand: (z_dim,)."""
         if not ridge >= 0 or not math.isfinite(ridge):
             raise ValueError(f"ridge: expected a finite number >= 0, got {ridge}")

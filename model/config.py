@@ -66,7 +66,7 @@ class ModelConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, raw: Any, source: str = "config") -> "ModelConfig":
+    def from_dict(cls, raw: Any, source: str = "config") -> ModelConfig:
         """Parse a config mapping; `source` names the file in error messages."""
         config = _parse(cls, raw, source)
         _check_sizes(config, source)

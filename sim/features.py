@@ -41,7 +41,9 @@ class Features:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if not isinstance(value, np.ndarray) or value.shape[:1] != (n,):
-                raise ValueError(f"Features.{field.name} must be an array with {n} rows, got {getattr(value, 'shape', type(value))}")
+                raise ValueError(
+                    f"Features.{field.name} must be an array with {n} rows, got {getattr(value, 'shape', type(value))}"
+                )
 
     def __len__(self) -> int:
         return self.qpos.shape[0]
@@ -209,8 +211,15 @@ class FeatureReader:
             torso_xmat[i] = data.xmat[torso]
             com_pos[i] = data.subtree_com[torso]
             com_vel[i] = data.subtree_linvel[torso]
-        return Features(qpos=qpos.copy(), qvel=qvel.copy(), ctrl=ctrl.copy(), body_pos=body_pos,
-                        torso_xmat=torso_xmat, com_pos=com_pos, com_vel=com_vel)
+        return Features(
+            qpos=qpos.copy(),
+            qvel=qvel.copy(),
+            ctrl=ctrl.copy(),
+            body_pos=body_pos,
+            torso_xmat=torso_xmat,
+            com_pos=com_pos,
+            com_vel=com_vel,
+        )
 
 
 def _as_batch(x: np.ndarray, width: int, name: str) -> np.ndarray:

@@ -103,7 +103,7 @@ def load_suite_model(actuation: Literal["torque", "pd"] = "torque") -> mujoco.Mj
 def _inline_includes(text: str, assets: dict[str, str]) -> str:
     """The suite XML with its `<include file=...>` elements replaced by the files' contents."""
     for name, body in assets.items():
-        body = re.sub(r"<!--.*?-->", "", body, flags=re.S)
+        body = re.sub(r"<!--.*?-->", "", body, flags=re.DOTALL)
         body = re.sub(r"^\s*<mujoco[^>]*>|</mujoco>\s*$", "", body.strip())
         text = text.replace(f'<include file="{name}"/>', body)
     return text
@@ -153,8 +153,12 @@ class DMCHumanoid:
 
     backend_id = "dmc_humanoid"
 
-    def __init__(self, actuation: Literal["torque", "pd"] = "pd", pd_scale: float = DEFAULT_PD_SCALE,
-                 pd_leg_scale: float | None = DEFAULT_PD_LEG_SCALE):
+    def __init__(
+        self,
+        actuation: Literal["torque", "pd"] = "pd",
+        pd_scale: float = DEFAULT_PD_SCALE,
+        pd_leg_scale: float | None = DEFAULT_PD_LEG_SCALE,
+    ):
         self._params = DMCHumanoidSpec(actuation=actuation, pd_scale=pd_scale, pd_leg_scale=pd_leg_scale)
         self.model = load_suite_model(actuation)
         self.data = mujoco.MjData(self.model)
@@ -175,8 +179,12 @@ class DMCHumanoid:
         self.standing_qpos = _standing_qpos(m)
         self.standing_angles = self.standing_qpos[self.actuator_qpos].copy()
         self._half_range = 0.5 * (self.joint_range[:, 1] - self.joint_range[:, 0])
-        legs = np.array([not name.startswith(("left_shoulder", "right_shoulder", "left_elbow", "right_elbow"))
-                         for name in self.actuator_names])
+        legs = np.array(
+            [
+                not name.startswith(("left_shoulder", "right_shoulder", "left_elbow", "right_elbow"))
+                for name in self.actuator_names
+            ]
+        )
         leg_scale = self.pd_scale if pd_leg_scale is None else pd_leg_scale
         self._target_span = np.where(legs, leg_scale, self.pd_scale) * self._half_range  # radians per unit action
         self._rng = np.random.default_rng()

@@ -66,7 +66,9 @@ class HumEnvBackend:
             self.set_state(*init)
             return self.observation()
         if init != "default":
-            raise ValueError(f"the humenv backend supports init 'default' (HumEnv's state_init) or (qpos, qvel), got {init!r}")
+            raise ValueError(
+                f"the humenv backend supports init 'default' (HumEnv's state_init) or (qpos, qvel), got {init!r}"
+            )
         return self._proprio(obs)
 
     def step(self, action: np.ndarray) -> np.ndarray:
@@ -77,7 +79,9 @@ class HumEnvBackend:
         obs, *_ = self._u.step(np.clip(a, -1, 1))
         raised = [mujoco.mjtWarning(i).name for i, w in enumerate(self.data.warning) if w.number > before[i]]
         if raised or not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
-            raise SimulationError(f"HumEnv simulation became unstable ({', '.join(raised) or 'non-finite state'}); reset it")
+            raise SimulationError(
+                f"HumEnv simulation became unstable ({', '.join(raised) or 'non-finite state'}); reset it"
+            )
         return self._proprio(obs)
 
     def observation(self) -> np.ndarray:

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.motions import CLIP_DIR, clip_from_qpos
 from sim.humanoid import kinematic_model
+from sim.motions import CLIP_DIR, clip_from_qpos
 from sim.poses import POSES, PoseDef, pose_qpos
 
 FPS = 30.0
@@ -24,8 +24,18 @@ def _wave(elbow: float) -> dict[str, float]:
 # name -> (keyframes of (time s, joint degrees), yaw degrees at the end)
 CLIPS: dict[str, tuple[list[tuple[float, dict[str, float]]], float]] = {
     "squat": ([(0, {}), (1.2, _SQUAT), (1.8, _SQUAT), (3.0, {})], 0.0),
-    "arm_wave": ([(0, {}), (0.8, _wave(-90)), (1.2, _wave(-40)), (1.6, _wave(-90)), (2.0, _wave(-40)),
-                  (2.4, _wave(-90)), (3.2, {})], 0.0),
+    "arm_wave": (
+        [
+            (0, {}),
+            (0.8, _wave(-90)),
+            (1.2, _wave(-40)),
+            (1.6, _wave(-90)),
+            (2.0, _wave(-40)),
+            (2.4, _wave(-90)),
+            (3.2, {}),
+        ],
+        0.0,
+    ),
     "raise_arms": ([(0, {}), (1.0, POSES["arms_up"].joints), (2.0, POSES["arms_up"].joints), (3.0, {})], 0.0),
     "turn_in_place": ([(0, {}), (3.0, {})], 180.0),
 }

@@ -22,13 +22,25 @@ GROUND_TOLERANCE = 0.01  # m: the lowest geom is within this of the floor
 
 def _both_arms(s1: float, s2: float, elbow: float) -> dict[str, float]:
     """Right arm angles and the mirrored left arm (the left arm's joint axes mirror the right's)."""
-    return {"right_shoulder1": s1, "right_shoulder2": s2, "right_elbow": elbow,
-            "left_shoulder1": -s1, "left_shoulder2": -s2, "left_elbow": elbow}
+    return {
+        "right_shoulder1": s1,
+        "right_shoulder2": s2,
+        "right_elbow": elbow,
+        "left_shoulder1": -s1,
+        "left_shoulder2": -s2,
+        "left_elbow": elbow,
+    }
 
 
 def _both_legs(hip_y: float = 0, knee: float = 0, ankle_y: float = 0) -> dict[str, float]:
-    return {"right_hip_y": hip_y, "right_knee": knee, "right_ankle_y": ankle_y,
-            "left_hip_y": hip_y, "left_knee": knee, "left_ankle_y": ankle_y}
+    return {
+        "right_hip_y": hip_y,
+        "right_knee": knee,
+        "right_ankle_y": ankle_y,
+        "left_hip_y": hip_y,
+        "left_knee": knee,
+        "left_ankle_y": ankle_y,
+    }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +88,9 @@ def pose_qpos(definition: PoseDef) -> np.ndarray:
     for name, degrees in definition.joints.items():
         qpos[m.jnt_qposadr[m.joint(name).id]] = np.deg2rad(degrees)
     quat = np.empty(4)
-    mujoco.mju_mulQuat(quat, _quat_from_rotvec([1, 0, 0], definition.roll), _quat_from_rotvec([0, 1, 0], definition.pitch))
+    mujoco.mju_mulQuat(
+        quat, _quat_from_rotvec([1, 0, 0], definition.roll), _quat_from_rotvec([0, 1, 0], definition.pitch)
+    )
     if definition.level_pelvis:
         d.qpos[:] = qpos
         mujoco.mj_kinematics(m, d)
@@ -111,15 +125,18 @@ def validate_pose(qpos: np.ndarray) -> list[str]:
     for j in range(1, m.njnt):
         value, (lo, hi) = qpos[m.jnt_qposadr[j]], m.jnt_range[j]
         if not lo - 1e-6 <= value <= hi + 1e-6:  # float32 round-off of angles at a limit
-            problems.append(f"joint {m.joint(j).name} = {np.rad2deg(value):.1f} deg outside "
-                            f"[{np.rad2deg(lo):.1f}, {np.rad2deg(hi):.1f}]")
+            problems.append(
+                f"joint {m.joint(j).name} = {np.rad2deg(value):.1f} deg outside "
+                f"[{np.rad2deg(lo):.1f}, {np.rad2deg(hi):.1f}]"
+            )
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
     mujoco.mj_forward(m, d)
     for c in d.contact[: d.ncon]:
         if -c.dist > MAX_PENETRATION:
-            problems.append(f"geoms {m.geom(c.geom1).name} and {m.geom(c.geom2).name} "
-                            f"penetrate by {-c.dist * 100:.1f} cm")
+            problems.append(
+                f"geoms {m.geom(c.geom1).name} and {m.geom(c.geom2).name} penetrate by {-c.dist * 100:.1f} cm"
+            )
     lowest = lowest_point(m, d)
     if not -MAX_PENETRATION <= lowest <= GROUND_TOLERANCE:
         problems.append(f"lowest geom at {lowest * 100:.1f} cm, not on the floor")

@@ -195,7 +195,9 @@ def _spin(f: Features, p: SpinParams) -> np.ndarray:
 
 def _jump(f: Features, p: JumpParams) -> np.ndarray:
     high = tolerance(f.head_height, bounds=(p.height, INF), margin=p.height / 4)
-    rising = tolerance(f.com_vel[:, 2], bounds=(p.velocity, INF), margin=p.velocity, value_at_margin=0, sigmoid="linear")
+    rising = tolerance(
+        f.com_vel[:, 2], bounds=(p.velocity, INF), margin=p.velocity, value_at_margin=0, sigmoid="linear"
+    )
     return _upright(f) * (high + rising) / 2
 
 
@@ -228,28 +230,44 @@ class _Entry:
 
 
 _LIBRARY: dict[str, _Entry] = {
-    "stand": _Entry(lambda f, p: _suite_reward(f, 0.0), NoParams,
-                    "dm_control suite humanoid stand: standing x upright x small_control x dont_move."),
-    "walk": _Entry(lambda f, p: _suite_reward(f, WALK_SPEED), NoParams,
-                   "dm_control suite humanoid walk (1 m/s): standing x upright x small_control x (5 move + 1) / 6."),
-    "run": _Entry(lambda f, p: _suite_reward(f, RUN_SPEED), NoParams,
-                  "dm_control suite humanoid run (10 m/s): as walk with the run speed."),
-    "move": _Entry(_move, MoveParams,
-                   "standing x upright x (5 move x drift + 1) / 6: COM speed >= speed along the direction at `angle` "
-                   "from the body's heading, little sideways drift; speed 0: standing x upright x no motion."),
-    "raise_arms": _Entry(_raise_arms, RaiseArmsParams,
-                         "standing x upright x left x right: each hand's height in its band (low < 1.0 m, "
-                         "mid 1.2-1.5 m, high > 1.7 m), margin 0.3 m."),
-    "crouch": _Entry(_crouch, CrouchParams,
-                     "upright x head at head_height +/- 0.05 m x both feet near the floor."),
-    "sit": _Entry(_sit, SitParams,
-                  "pelvis at or below pelvis_height x head at or above head_height x upright torso."),
-    "lie_down": _Entry(_lie_down, LieDownParams,
-                       "head and pelvis at or below max_height x facing (torso forward axis up / down / any)."),
-    "spin": _Entry(_spin, SpinParams,
-                   "standing x upright x yaw rate beyond speed (signed, rad/s); speed 0: no yaw rate."),
-    "jump": _Entry(_jump, JumpParams,
-                   "upright x (head above height + COM rising at velocity) / 2."),
+    "stand": _Entry(
+        lambda f, p: _suite_reward(f, 0.0),
+        NoParams,
+        "dm_control suite humanoid stand: standing x upright x small_control x dont_move.",
+    ),
+    "walk": _Entry(
+        lambda f, p: _suite_reward(f, WALK_SPEED),
+        NoParams,
+        "dm_control suite humanoid walk (1 m/s): standing x upright x small_control x (5 move + 1) / 6.",
+    ),
+    "run": _Entry(
+        lambda f, p: _suite_reward(f, RUN_SPEED),
+        NoParams,
+        "dm_control suite humanoid run (10 m/s): as walk with the run speed.",
+    ),
+    "move": _Entry(
+        _move,
+        MoveParams,
+        "standing x upright x (5 move x drift + 1) / 6: COM speed >= speed along the direction at `angle` "
+        "from the body's heading, little sideways drift; speed 0: standing x upright x no motion.",
+    ),
+    "raise_arms": _Entry(
+        _raise_arms,
+        RaiseArmsParams,
+        "standing x upright x left x right: each hand's height in its band (low < 1.0 m, "
+        "mid 1.2-1.5 m, high > 1.7 m), margin 0.3 m.",
+    ),
+    "crouch": _Entry(_crouch, CrouchParams, "upright x head at head_height +/- 0.05 m x both feet near the floor."),
+    "sit": _Entry(_sit, SitParams, "pelvis at or below pelvis_height x head at or above head_height x upright torso."),
+    "lie_down": _Entry(
+        _lie_down,
+        LieDownParams,
+        "head and pelvis at or below max_height x facing (torso forward axis up / down / any).",
+    ),
+    "spin": _Entry(
+        _spin, SpinParams, "standing x upright x yaw rate beyond speed (signed, rad/s); speed 0: no yaw rate."
+    ),
+    "jump": _Entry(_jump, JumpParams, "upright x (head above height + COM rising at velocity) / 2."),
     "head_height": _Entry(_head_height, HeightParams, "head height within [low, high] (tolerance with margin)."),
     "hands_height": _Entry(_hands_height, HandsHeightParams, "both hands' heights within [low, high]."),
     "still": _Entry(_still, StillParams, "no motion: tolerance of the rms of all joint velocities (qvel)."),
@@ -337,7 +355,9 @@ def parse_reward(spec: dict[str, Any]) -> Reward:
 
 def _parse(spec: Any, where: str) -> Reward:
     if not isinstance(spec, dict):
-        raise ValueError(f"{where}: a reward spec must be a dict with 'name' (and 'params') or 'combine' and 'terms', got {spec!r}")
+        raise ValueError(
+            f"{where}: a reward spec must be a dict with 'name' (and 'params') or 'combine' and 'terms', got {spec!r}"
+        )
     if "combine" in spec or "terms" in spec:
         extra = sorted(set(spec) - {"combine", "terms"})
         if extra:
@@ -360,7 +380,9 @@ def _parse(spec: Any, where: str) -> Reward:
                 raise ValueError(f"{where}.terms[{i}]: {combine} needs weights > 0, got {weight}")
             reward = _parse(term, f"{where}.terms[{i}]")
             if combine in ("product", "geometric") and reward.range[0] < 0:
-                raise ValueError(f"{where}.terms[{i}]: {combine} needs non-negative terms; this one ranges {reward.range}")
+                raise ValueError(
+                    f"{where}.terms[{i}]: {combine} needs non-negative terms; this one ranges {reward.range}"
+                )
             parsed.append((float(weight), reward))
         return Composition(combine, parsed)
     extra = sorted(set(spec) - {"name", "params"})

@@ -19,8 +19,7 @@ Keyframes = list[tuple[float, dict[str, float]]]
 
 def _legs(hip_y: float, knee: float, ankle_y: float, side: str = "both") -> dict[str, float]:
     sides = ("left", "right") if side == "both" else (side,)
-    return {k: v for s in sides for k, v in
-            {f"{s}_hip_y": hip_y, f"{s}_knee": knee, f"{s}_ankle_y": ankle_y}.items()}
+    return {k: v for s in sides for k, v in {f"{s}_hip_y": hip_y, f"{s}_knee": knee, f"{s}_ankle_y": ankle_y}.items()}
 
 
 _LEFT_UP = {k: v for k, v in ARMS_UP.items() if k.startswith("left")}
@@ -33,8 +32,12 @@ _LEAN = {"abdomen_y": -25, "right_hip_y": 6, "left_hip_y": 6, "right_ankle_y": -
 def _shift(side: str, degrees: float = 6) -> dict[str, float]:
     """Legs tilted as a parallelogram so the pelvis moves over one foot (ankles and hips about x)."""
     sign = 1 if side == "right" else -1
-    return {"right_ankle_x": sign * degrees, "left_ankle_x": sign * degrees,
-            "right_hip_x": -sign * degrees, "left_hip_x": sign * degrees}
+    return {
+        "right_ankle_x": sign * degrees,
+        "left_ankle_x": sign * degrees,
+        "right_hip_x": -sign * degrees,
+        "left_hip_x": sign * degrees,
+    }
 
 
 def _lift(side: str, hip_z: float = 0) -> dict[str, float]:
@@ -50,12 +53,26 @@ SCRIPTS: dict[str, Keyframes] = {
     "lean_forward": [(0, {}), (1.5, _LEAN), (2.0, _LEAN), (3.5, {})],
     "reach": [(0, {}), (1.0, _REACH), (1.5, _REACH), (2.5, {})],
     "kneel": [(0, {}), (1.5, _legs(-50, -100, -50)), (2.5, _legs(-10, -100, 40)), (3.5, _legs(0, -90, 40))],
-    "step_in_place": [(0, {}), (0.6, _shift("right")), (0.9, {**_shift("right"), **_lift("left")}),
-                      (1.2, _shift("right")), (1.8, _shift("left")), (2.1, {**_shift("left"), **_lift("right")}),
-                      (2.4, _shift("left")), (3.0, {})],
-    "turn": [(0, {}), (0.6, _shift("right")), (0.9, {**_shift("right"), **_lift("left", -20)}),
-             (1.2, {**_shift("right"), "left_hip_z": -20}), (1.8, _shift("left")),
-             (2.1, {**_shift("left"), **_lift("right")}), (2.4, _shift("left")), (3.0, {})],
+    "step_in_place": [
+        (0, {}),
+        (0.6, _shift("right")),
+        (0.9, {**_shift("right"), **_lift("left")}),
+        (1.2, _shift("right")),
+        (1.8, _shift("left")),
+        (2.1, {**_shift("left"), **_lift("right")}),
+        (2.4, _shift("left")),
+        (3.0, {}),
+    ],
+    "turn": [
+        (0, {}),
+        (0.6, _shift("right")),
+        (0.9, {**_shift("right"), **_lift("left", -20)}),
+        (1.2, {**_shift("right"), "left_hip_z": -20}),
+        (1.8, _shift("left")),
+        (2.1, {**_shift("left"), **_lift("right")}),
+        (2.4, _shift("left")),
+        (3.0, {}),
+    ],
 }
 
 

@@ -15,7 +15,7 @@ def dockerfile_instructions() -> list[tuple[str, str]]:
 
 def test_readme_opens_with_the_two_commands_ci_runs():
     readme = (ROOT / "README.md").read_text()
-    first_block = re.search(r"```bash\n(.*?)```", readme, re.S).group(1)
+    first_block = re.search(r"```bash\n(.*?)```", readme, re.DOTALL).group(1)
     commands = [line.split("#")[0].strip() for line in first_block.splitlines() if line.strip()]
     assert commands == ["make serve", "make test"]
     ci = (ROOT / ".ci" / "run").read_text()

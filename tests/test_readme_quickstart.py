@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def section_commands(title: str) -> list[str]:
     text = (ROOT / "README.md").read_text()
     section = text.split(f"## {title}\n", 1)[1].split("\n## ", 1)[0]
-    lines = [line for block in re.findall(r"```bash\n(.*?)```", section, re.S) for line in block.splitlines()]
+    lines = [line for block in re.findall(r"```bash\n(.*?)```", section, re.DOTALL) for line in block.splitlines()]
     return [line.split("  #")[0].strip() for line in lines if line.strip()]
 
 
@@ -25,9 +25,19 @@ def test_quick_start_runs_as_printed(tmp_path):
     commands = section_commands("Quick start")
     assert commands[0] == "make serve &"  # `make serve` is setup (done: this test runs in .venv) + python -m service
     port = free_port()
-    env = {**os.environ, "BFM_URL": f"http://127.0.0.1:{port}", "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
-    server = subprocess.Popen([sys.executable, "-m", "service", "--port", str(port)], cwd=ROOT, env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    env = {
+        **os.environ,
+        "BFM_URL": f"http://127.0.0.1:{port}",
+        "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
+    }
+    server = subprocess.Popen(
+        [sys.executable, "-m", "service", "--port", str(port)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120
         while True:
@@ -43,8 +53,9 @@ def test_quick_start_runs_as_printed(tmp_path):
             command = command.replace("localhost:8000", f"127.0.0.1:{port}").replace(".venv/bin/", "")
             if command.startswith("rerun "):  # the viewer needs a display: check the file it would open instead
                 command = f"{sys.executable} -m rerun rrd verify {command.split()[1]}"
-            done = subprocess.run(["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True,
-                                  timeout=300)
+            done = subprocess.run(
+                ["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+            )
             assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
         assert (tmp_path / "stand.rrd").stat().st_size > 0 and (tmp_path / "t_pose.rrd").stat().st_size > 0
     finally:

@@ -34,8 +34,17 @@ class Collector:
     def new_buffer(self, capacity: int) -> ReplayBuffer:
         """An empty buffer with room for what `step` records from these envs."""
         env = self.envs[0]
-        return ReplayBuffer(capacity, {"obs": env.obs_dim, "next_obs": env.obs_dim, "action": env.action_dim,
-                                       "ctrl": env.nu, "next_qpos": env.nq, "next_qvel": env.nv})
+        return ReplayBuffer(
+            capacity,
+            {
+                "obs": env.obs_dim,
+                "next_obs": env.obs_dim,
+                "action": env.action_dim,
+                "ctrl": env.nu,
+                "next_qpos": env.nq,
+                "next_qvel": env.nv,
+            },
+        )
 
     def _reset(self, i: int) -> None:
         names, weights = zip(*self.cfg.init_mix.items())
@@ -58,7 +67,8 @@ class Collector:
         else:
             rho = cfg.explore_smoothing
             self.noise = rho * self.noise + np.sqrt(1 - rho**2) * cfg.explore_std * self.rng.standard_normal(
-                self.noise.shape, dtype=np.float32)
+                self.noise.shape, dtype=np.float32
+            )
             action = np.clip(policy(self.obs, self.z) + self.noise, -1.0, 1.0)
         batch = {name: [] for name in ReplayBuffer.FIELDS}
         for i, env in enumerate(self.envs):
@@ -68,8 +78,14 @@ class Collector:
                 self._reset(i)  # the transition is garbage: drop it and start over
                 continue
             qpos, qvel = env.get_state()
-            for name, value in (("obs", self.obs[i]), ("action", action[i]), ("next_obs", next_obs),
-                                ("next_qpos", qpos), ("next_qvel", qvel), ("ctrl", env.ctrl)):
+            for name, value in (
+                ("obs", self.obs[i]),
+                ("action", action[i]),
+                ("next_obs", next_obs),
+                ("next_qpos", qpos),
+                ("next_qvel", qvel),
+                ("ctrl", env.ctrl),
+            ):
                 batch[name].append(value)
             self.obs[i] = next_obs
             self.steps[i] += 1
@@ -82,4 +98,9 @@ class Collector:
 
 
 def backend_spec(cfg: TrainConfig) -> dict:
-    return {"id": "dmc_humanoid", "actuation": cfg.actuation, "pd_scale": cfg.pd_scale, "pd_leg_scale": cfg.pd_leg_scale}
+    return {
+        "id": "dmc_humanoid",
+        "actuation": cfg.actuation,
+        "pd_scale": cfg.pd_scale,
+        "pd_leg_scale": cfg.pd_leg_scale,
+    }

@@ -73,7 +73,7 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, raw: dict[str, Any]) -> "TrainConfig":
+    def from_dict(cls, raw: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(raw) - names)
         if unknown:
@@ -81,7 +81,7 @@ class TrainConfig:
         return cls(**raw)
 
     @classmethod
-    def from_args(cls, argv: list[str] | None = None) -> "TrainConfig":
+    def from_args(cls, argv: list[str] | None = None) -> TrainConfig:
         parser = argparse.ArgumentParser(prog="python -m training.train", description="Pre-train the humanoid BFM.")
         for f in dataclasses.fields(cls):
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()

@@ -63,8 +63,16 @@ class EvalConfig:
     @classmethod
     def quick(cls, **overrides: Any) -> EvalConfig:
         """A cut-down protocol for periodic logging during training (tens of seconds on 2 cores)."""
-        base = dict(episodes=2, episode_length=100, seeds=(0,), random_z=8, goal_states=4, tracking_trajectories=2,
-                    tracking_length=60, tracking_random_z=2)
+        base = dict(
+            episodes=2,
+            episode_length=100,
+            seeds=(0,),
+            random_z=8,
+            goal_states=4,
+            tracking_trajectories=2,
+            tracking_length=60,
+            tracking_random_z=2,
+        )
         return cls(**{**base, **overrides})
 
 
@@ -105,8 +113,10 @@ class Engine:
 
     def run(self, groups: list[Group], steps: int, rewards: list[sim.Reward] = ()) -> list[Trace]:
         rows = [(g, i) for g, group in enumerate(groups) for i in range(len(group.qpos))]
-        parts = [self._run_chunk(groups, rows[s : s + self.batch_size], steps, rewards)
-                 for s in range(0, len(rows), self.batch_size)]
+        parts = [
+            self._run_chunk(groups, rows[s : s + self.batch_size], steps, rewards)
+            for s in range(0, len(rows), self.batch_size)
+        ]
         flat = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
         bounds = np.cumsum([0] + [len(group.qpos) for group in groups])
         return [Trace(**{name: v[a:b] for name, v in flat.items()}) for a, b in zip(bounds[:-1], bounds[1:])]
@@ -162,8 +172,13 @@ def _backend(spec: str):
 # ---- statistics -----------------------------------------------------------------------------------------------
 def stats(values: np.ndarray, **extra: Any) -> dict[str, Any]:
     v = np.asarray(values, np.float64).ravel()
-    return {"mean": float(v.mean()), "std": float(v.std()), "n": int(v.size), "values": [round(float(x), 5) for x in v],
-            **extra}
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std()),
+        "n": int(v.size),
+        "values": [round(float(x), 5) for x in v],
+        **extra,
+    }
 
 
 def method_stats(direct: dict[str, np.ndarray], random_z: np.ndarray, higher_is_better: bool) -> dict[str, dict]:
@@ -185,8 +200,12 @@ def goal_distances(qpos: np.ndarray, goal: np.ndarray) -> dict[str, np.ndarray]:
     """Joint-angle RMS (rad, over qpos[7:]) and root-height error (m) to a goal, at the end and best over t."""
     joint = np.sqrt(np.mean((qpos[:, 1:, 7:] - goal[7:]) ** 2, axis=-1))  # n x T
     height = np.abs(qpos[:, 1:, 2] - goal[2])
-    return {"joint_end": joint[:, -1], "joint_best": joint.min(1), "height_end": height[:, -1],
-            "height_best": height.min(1)}
+    return {
+        "joint_end": joint[:, -1],
+        "joint_best": joint.min(1),
+        "height_end": height[:, -1],
+        "height_best": height.min(1),
+    }
 
 
 def tracking_errors(qpos: np.ndarray, ref: np.ndarray) -> dict[str, np.ndarray]:
@@ -237,8 +256,12 @@ def start_states(env, start_set: str, config: EvalConfig, around=None) -> tuple[
 
 def random_latents(bfm: model.BFM, config: EvalConfig, k: int) -> np.ndarray:
     """seeds x k latents; the first k of a seed are the same whatever k is asked for (shared across sections)."""
-    return np.stack([bfm.sample_z(config.random_z, generator=torch.Generator().manual_seed(seed)).numpy()[:k]
-                     for seed in config.seeds])
+    return np.stack(
+        [
+            bfm.sample_z(config.random_z, generator=torch.Generator().manual_seed(seed)).numpy()[:k]
+            for seed in config.seeds
+        ]
+    )
 
 
 def per_seed(x: np.ndarray, config: EvalConfig, k: int) -> np.ndarray:
@@ -265,9 +288,13 @@ def buffer_inputs(bfm: model.BFM, env, buffer: dict | None, rewards: dict[str, s
     ctrl = buffer["ctrl"][keep].astype(np.float64) if "ctrl" in buffer else None
     feats = sim.extract_features(env, qpos, qvel, ctrl)  # one physics pass for every reward
     embeddings = bfm.backward(feats.observation())  # B of the buffer's states, computed once for all rewards
-    latents = {label: {variant: bfm.infer_reward_from_embeddings(embeddings, r(feats), weighted=weighted).numpy()
-                       for variant, weighted in zip(ZERO_SHOT, (False, True))}
-               for label, r in rewards.items()}
+    latents = {
+        label: {
+            variant: bfm.infer_reward_from_embeddings(embeddings, r(feats), weighted=weighted).numpy()
+            for variant, weighted in zip(ZERO_SHOT, (False, True))
+        }
+        for label, r in rewards.items()
+    }
     goals = {f"buffer_{int(i)}": buffer["qpos"][i].astype(np.float64) for i in sorted(held)}
     return goals, latents
 
@@ -289,25 +316,41 @@ def tracking_references(engine: Engine, bfm: model.BFM, config: EvalConfig) -> d
         group = Group(np.stack([s[0] for s in starts]), np.stack([s[1] for s in starts]), z=z)
         trace = engine.run([group], frames - 1)[0]
         ok = np.flatnonzero(~trace.failed)[:n]  # drop any that went unstable; spare latents keep the count
-        refs.update({f"sim/{i}": (trace.qpos[j].astype(np.float64), trace.qvel[j].astype(np.float64))
-                     for i, j in enumerate(ok)})
+        refs.update(
+            {f"sim/{i}": (trace.qpos[j].astype(np.float64), trace.qvel[j].astype(np.float64)) for i, j in enumerate(ok)}
+        )
     return refs
 
 
 # ---- the three sections ----------------------------------------------------------------------------------------
-def evaluate_start_set(engine: Engine, start_set: str, config: EvalConfig, rewards: dict[str, sim.Reward],
-                       reward_z: dict, goals: dict[str, np.ndarray]) -> dict[str, Any]:
+def evaluate_start_set(
+    engine: Engine,
+    start_set: str,
+    config: EvalConfig,
+    rewards: dict[str, sim.Reward],
+    reward_z: dict,
+    goals: dict[str, np.ndarray],
+) -> dict[str, Any]:
     """Zero-shot rewards and goal reaching from one start set: one engine run for every method."""
     bfm, env, steps, k = engine.bfm, engine.env, config.episode_length, config.random_z
     qpos, qvel = start_states(env, start_set, config)
     e = len(qpos)
-    noise = np.concatenate([np.random.default_rng([seed, START_SETS.index(start_set), 999]).uniform(
-        -1, 1, (config.episodes, steps, env.action_dim)) for seed in config.seeds]).astype(np.float32)
+    noise = np.concatenate(
+        [
+            np.random.default_rng([seed, START_SETS.index(start_set), 999]).uniform(
+                -1, 1, (config.episodes, steps, env.action_dim)
+            )
+            for seed in config.seeds
+        ]
+    ).astype(np.float32)
     groups = {
         "random_actions": Group(qpos, qvel, actions=noise),
         "zero_action": Group(qpos, qvel, actions=np.zeros((e, 1, env.action_dim), np.float32)),
-        RANDOM_Z: Group(per_seed(qpos, config, k), per_seed(qvel, config, k),
-                        z=latents_per_row(random_latents(bfm, config, k), config)),
+        RANDOM_Z: Group(
+            per_seed(qpos, config, k),
+            per_seed(qvel, config, k),
+            z=latents_per_row(random_latents(bfm, config, k), config),
+        ),
     }
     for label, variants in reward_z.items():
         for variant, z in variants.items():
@@ -329,7 +372,7 @@ def evaluate_start_set(engine: Engine, start_set: str, config: EvalConfig, rewar
         out["reward"][label] = method_stats(direct, rz_returns[..., j], higher_is_better=True)
     if "stand" in rewards:
         j = list(rewards).index("stand")
-        upright = lambda t: (t.head > UPRIGHT_HEAD_HEIGHT).mean(1)  # noqa: E731
+        upright = lambda t: (t.head > UPRIGHT_HEAD_HEIGHT).mean(1)
         direct = {v: upright(traces[f"{v}/stand"]) for v in ZERO_SHOT if f"{v}/stand" in traces}
         direct.update({name: upright(t) for name, t in baseline.items()})
         rz_up = upright(rz).reshape(s, k, config.episodes)
@@ -340,9 +383,13 @@ def evaluate_start_set(engine: Engine, start_set: str, config: EvalConfig, rewar
         per_method.update({m: goal_distances(t.qpos, goal) for m, t in baseline.items()})
         rz_d = goal_distances(rz.qpos, goal)
         out["goal"][name] = {
-            metric: method_stats({m: d[metric] for m, d in per_method.items()},
-                                 rz_d[metric].reshape(s, k, config.episodes), higher_is_better=False)
-            for metric in rz_d}
+            metric: method_stats(
+                {m: d[metric] for m, d in per_method.items()},
+                rz_d[metric].reshape(s, k, config.episodes),
+                higher_is_better=False,
+            )
+            for metric in rz_d
+        }
     return out
 
 
@@ -367,24 +414,35 @@ def evaluate_tracking(engine: Engine, config: EvalConfig) -> dict[str, Any]:
             e = len(qpos)
             z_track = bfm.infer_tracking(env.observations_from_states(ref_qpos[1:], ref_qvel[1:])).numpy()
             hold = hold_action(env, ref_qpos[0])
-            groups += [Group(qpos, qvel, z=np.broadcast_to(z_track, (e, *z_track.shape))),
-                       Group(qpos, qvel, actions=np.broadcast_to(hold, (e, 1, env.action_dim))),
-                       Group(qpos, qvel, actions=np.zeros((e, 1, env.action_dim), np.float32)),
-                       Group(per_seed(qpos, config, k), per_seed(qvel, config, k), z=latents_per_row(zs, config))]
+            groups += [
+                Group(qpos, qvel, z=np.broadcast_to(z_track, (e, *z_track.shape))),
+                Group(qpos, qvel, actions=np.broadcast_to(hold, (e, 1, env.action_dim))),
+                Group(qpos, qvel, actions=np.zeros((e, 1, env.action_dim), np.float32)),
+                Group(per_seed(qpos, config, k), per_seed(qvel, config, k), z=latents_per_row(zs, config)),
+            ]
         traces = engine.run(groups, steps)
         for n, name in enumerate(names):
             ref = refs[name][0]
             zero_shot, hold, zero, rz = traces[4 * n : 4 * n + 4]
             static = np.broadcast_to(starts[name][:, None], (len(starts[name]), steps + 1, env.nq))
-            per_method = {"zero_shot": tracking_errors(zero_shot.qpos, ref),
-                          "hold_first_pose": tracking_errors(hold.qpos, ref),
-                          "first_pose_static": tracking_errors(static, ref),
-                          "zero_action": tracking_errors(zero.qpos, ref)}
+            per_method = {
+                "zero_shot": tracking_errors(zero_shot.qpos, ref),
+                "hold_first_pose": tracking_errors(hold.qpos, ref),
+                "first_pose_static": tracking_errors(static, ref),
+                "zero_action": tracking_errors(zero.qpos, ref),
+            }
             rz_e = tracking_errors(rz.qpos, ref)
-            out[name] = {"frames": steps, **{
-                metric: method_stats({m: d[metric] for m, d in per_method.items()},
-                                     rz_e[metric].reshape(len(config.seeds), k, config.episodes), False)
-                for metric in rz_e}}
+            out[name] = {
+                "frames": steps,
+                **{
+                    metric: method_stats(
+                        {m: d[metric] for m, d in per_method.items()},
+                        rz_e[metric].reshape(len(config.seeds), k, config.episodes),
+                        False,
+                    )
+                    for metric in rz_e
+                },
+            }
     return out
 
 
@@ -405,8 +463,10 @@ def evaluate(checkpoint_path: str | Path, config: EvalConfig | dict | None = Non
     engine = Engine(bfm, bfm.metadata.get("backend") or {"id": "dmc_humanoid"}, config.batch_size)
     env = engine.env
     if (env.obs_dim, env.action_dim) != (bfm.obs_dim, bfm.action_dim):
-        raise ValueError(f"{folder}: model dims ({bfm.obs_dim}, {bfm.action_dim}) do not match the backend's "
-                         f"({env.obs_dim}, {env.action_dim})")
+        raise ValueError(
+            f"{folder}: model dims ({bfm.obs_dim}, {bfm.action_dim}) do not match the backend's "
+            f"({env.obs_dim}, {env.action_dim})"
+        )
     threads = torch.get_num_threads()
     if config.torch_threads:
         torch.set_num_threads(config.torch_threads)
@@ -430,10 +490,16 @@ def _evaluate(folder: Path, bfm: model.BFM, engine: Engine, config: EvalConfig) 
     goals = {f"pose/{name}": sim.get_pose(name)[0] for name in sim.pose_names()} | buffer_goals
     return {
         "checkpoint": str(folder),
-        "protocol": {**dataclasses.asdict(config), "backend": env.spec(), "control_dt": env.control_dt,
-                     "episodes_per_cell": len(config.seeds) * config.episodes, "has_buffer": bool(reward_z)},
-        "start_sets": {name: evaluate_start_set(engine, name, config, rewards, reward_z, goals)
-                       for name in config.start_sets},
+        "protocol": {
+            **dataclasses.asdict(config),
+            "backend": env.spec(),
+            "control_dt": env.control_dt,
+            "episodes_per_cell": len(config.seeds) * config.episodes,
+            "has_buffer": bool(reward_z),
+        },
+        "start_sets": {
+            name: evaluate_start_set(engine, name, config, rewards, reward_z, goals) for name in config.start_sets
+        },
         "tracking": evaluate_tracking(engine, config),
     }
 
@@ -461,14 +527,18 @@ def summarize(results: dict[str, Any]) -> dict[str, float]:
         for variant in ZERO_SHOT:
             out[f"{name}/wins/{variant}"] = sum(
                 r[variant]["mean"] > max(r[b]["mean"] for b in ("random_actions", "zero_action", RANDOM_Z))
-                for r in rewards.values() if variant in r)
+                for r in rewards.values()
+                if variant in r
+            )
         for method in next(iter(section["goal"].values()), {}).get("joint_end", {}):
-            out[f"{name}/goal_joint_end/{method}"] = float(np.mean([g["joint_end"][method]["mean"]
-                                                                    for g in section["goal"].values()]))
+            out[f"{name}/goal_joint_end/{method}"] = float(
+                np.mean([g["joint_end"][method]["mean"] for g in section["goal"].values()])
+            )
     for metric in ("joint", "height"):
         for method in next(iter(results["tracking"].values()), {}).get(metric, {}):
-            out[f"tracking_{metric}/{method}"] = float(np.mean([r[metric][method]["mean"]
-                                                                for r in results["tracking"].values()]))
+            out[f"tracking_{metric}/{method}"] = float(
+                np.mean([r[metric][method]["mean"] for r in results["tracking"].values()])
+            )
     return out
 
 
@@ -503,39 +573,56 @@ def markdown(results: dict[str, Any]) -> str:
     summary = results.get("summary") or summarize(results)
     steps, dt = p["episode_length"], p["control_dt"]
     lines = [
-        f"# Evaluation of `{results['checkpoint']}`", "",
+        f"# Evaluation of `{results['checkpoint']}`",
+        "",
         f"Backend `{json.dumps(p['backend'])}`, {1 / dt:.0f} Hz. Every cell: mean ± std over "
         f"{p['episodes_per_cell']} episodes ({p['episodes']} per seed, seeds {list(p['seeds'])}), the same start "
         f"states for every method; episodes of {steps} steps ({steps * dt:.1f} s). Start sets: **standing** (default "
         f"stand, joint noise {p['qpos_noise']} rad, velocity noise {p['qvel_noise']}) and **fallen** (the suite's "
         f"random reset: joints uniform in range, random orientation, dropped from 1.5 m). Baselines: uniform random "
         f"actions, zero action, pi_z with {p['random_z']} random z per seed (mean over z; and the best z picked after "
-        f"the fact, an oracle). Evaluation took {results['seconds']:.0f} s.", ""]
+        f"the fact, an oracle). Evaluation took {results['seconds']:.0f} s.",
+        "",
+    ]
     if not p["has_buffer"]:
         lines += ["No inference buffer in this checkpoint: no zero-shot reward inference, poses only as goals.", ""]
     for name, section in results["start_sets"].items():
         lines += [f"## Zero-shot rewards, {name} starts (return over {steps} steps, max {steps})", ""]
         lines += _table(section["reward"], 1)
-        wins = [f"{v} on {summary[f'{name}/wins/{v}']} of {len(section['reward'])}" for v in ZERO_SHOT
-                if f"{name}/wins/{v}" in summary]
+        wins = [
+            f"{v} on {summary[f'{name}/wins/{v}']} of {len(section['reward'])}"
+            for v in ZERO_SHOT
+            if f"{name}/wins/{v}" in summary
+        ]
         if p["has_buffer"]:
-            lines += ["Rewards where zero-shot beats random actions, zero action and random z (mean): "
-                      + ", ".join(wins) + ".", ""]
+            lines += [
+                "Rewards where zero-shot beats random actions, zero action and random z (mean): "
+                + ", ".join(wins)
+                + ".",
+                "",
+            ]
         if "stand_upright" in section:
             lines += [f"Fraction of steps with the head above {UPRIGHT_HEAD_HEIGHT} m, `stand`:", ""]
             lines += _table({"stand": section["stand_upright"]}, 2)
-        for metric, title in (("joint_end", "final joint-angle RMS (rad)"),
-                              ("joint_best", "best joint-angle RMS over the episode (rad)"),
-                              ("height_end", "final root-height error (m)")):
+        for metric, title in (
+            ("joint_end", "final joint-angle RMS (rad)"),
+            ("joint_best", "best joint-angle RMS over the episode (rad)"),
+            ("height_end", "final root-height error (m)"),
+        ):
             rows = {goal: cells[metric] for goal, cells in section["goal"].items()}
             lines += [f"## Goal reaching, {name} starts: {title}", ""]
             if metric == "joint_end":
-                lines += ["Joint angles (qpos[7:]) ignore the root's orientation: the root-height table tells "
-                          "lying from standing. Best-over-episode values are minima over the steps.", ""]
+                lines += [
+                    "Joint angles (qpos[7:]) ignore the root's orientation: the root-height table tells "
+                    "lying from standing. Best-over-episode values are minima over the steps.",
+                    "",
+                ]
             lines += _table(_pool_rows(rows, "buffer_", "buffer states ({n}, pooled)"), 3)
         lines += [f"Simulation failures (episodes stopped early): {section['failed_episodes']}", ""]
-    for metric, title in (("joint", "mean per-frame joint-angle RMS (rad)"),
-                          ("height", "mean per-frame root-height error (m)")):
+    for metric, title in (
+        ("joint", "mean per-frame joint-angle RMS (rad)"),
+        ("height", "mean per-frame root-height error (m)"),
+    ):
         rows = {name: cells[metric] for name, cells in results["tracking"].items()}
         lines += [f"## Tracking from the reference's first state: {title}", ""]
         lines += _table(_pool_rows(rows, "sim/", "simulator trajectories ({n}, pooled)"), 3)
@@ -554,9 +641,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch-size", type=int, help="environments stepped together")
     parser.add_argument("--no-write", action="store_true", help="print the tables, write nothing")
     args = parser.parse_args(argv)
-    given = dict(episodes=args.episodes, episode_length=args.episode_length, random_z=args.random_z,
-                 seeds=tuple(args.seeds) if args.seeds else None, batch_size=args.batch_size,
-                 rewards=tuple(args.rewards) if args.rewards else None)
+    given = dict(
+        episodes=args.episodes,
+        episode_length=args.episode_length,
+        random_z=args.random_z,
+        seeds=tuple(args.seeds) if args.seeds else None,
+        batch_size=args.batch_size,
+        rewards=tuple(args.rewards) if args.rewards else None,
+    )
     overrides = {k: v for k, v in given.items() if v is not None}
     overrides["write"] = not args.no_write
     config = EvalConfig.quick(**overrides) if args.quick else EvalConfig(**overrides)

@@ -45,7 +45,7 @@ class MotionSet:
     window_mask: torch.Tensor  # M x seq_length: 1 where the window has not run past the motion's end
 
     @classmethod
-    def from_episodes(cls, episodes: list[dict[str, np.ndarray]], seq_length: int) -> "MotionSet":
+    def from_episodes(cls, episodes: list[dict[str, np.ndarray]], seq_length: int) -> MotionSet:
         obs, action, next_obs, window, mask = [], [], [], [], []
         offset = 0
         for episode in episodes:
@@ -57,7 +57,7 @@ class MotionSet:
             mask.append(ends < t)
             window.append(offset + np.minimum(ends, t - 1))
             offset += t
-        cat = lambda parts, dtype=torch.float32: torch.as_tensor(np.concatenate(parts), dtype=dtype)  # noqa: E731
+        cat = lambda parts, dtype=torch.float32: torch.as_tensor(np.concatenate(parts), dtype=dtype)
         return cls(cat(obs), cat(action), cat(next_obs), cat(window, torch.long), cat(mask))
 
     def __len__(self) -> int:
@@ -99,11 +99,15 @@ class FBAgent:
     def motion_z(self, motions: MotionSet, index: torch.Tensor) -> torch.Tensor:
         """z of motion transitions: project(mean of B over the window of next observations ahead)."""
         window, mask = motions.window[index], motions.window_mask[index]  # n x seq
-        b = self.networks._backward_map(self.normalize(motions.next_obs[window.flatten()])).view(*window.shape, -1)  # n x seq x d
+        b = self.networks._backward_map(self.normalize(motions.next_obs[window.flatten()])).view(
+            *window.shape, -1
+        )  # n x seq x d
         return project((b * mask[..., None]).sum(1) / mask.sum(1, keepdim=True))  # n x d
 
     @torch.no_grad()
-    def sample_z(self, n: int, goal_obs: torch.Tensor, motions: MotionSet | None, rng: np.random.Generator) -> torch.Tensor:
+    def sample_z(
+        self, n: int, goal_obs: torch.Tensor, motions: MotionSet | None, rng: np.random.Generator
+    ) -> torch.Tensor:
         """The training mix: B of buffer states, motion-window z, and uniform directions on the sphere."""
         cfg = self.cfg
         z = project(torch.randn(n, cfg.z_dim))  # n x d
@@ -119,7 +123,9 @@ class FBAgent:
 
     # -- the update ---------------------------------------------------------------------------------------------
 
-    def update(self, batch: dict[str, torch.Tensor], motions: MotionSet | None, rng: np.random.Generator) -> dict[str, float]:
+    def update(
+        self, batch: dict[str, torch.Tensor], motions: MotionSet | None, rng: np.random.Generator
+    ) -> dict[str, float]:
         obs_n = self.normalize(batch["obs"], update_stats=True)  # N x obs
         next_obs_n = self.normalize(batch["next_obs"])  # N x obs
         action = batch["action"]  # N x a
@@ -159,8 +165,13 @@ class FBAgent:
             q = (f * z).sum(-1)  # P x N
             q_loss = 0.5 * f.shape[0] * F.mse_loss(q, target_q.expand_as(q))
             loss = loss + cfg.q_loss_coef * q_loss
-        metrics = {"fb_loss": fb_offdiag + fb_diag, "fb_offdiag": fb_offdiag, "fb_diag": fb_diag,
-                   "ortho_loss": ortho, "q_loss": q_loss}
+        metrics = {
+            "fb_loss": fb_offdiag + fb_diag,
+            "fb_offdiag": fb_offdiag,
+            "fb_diag": fb_diag,
+            "ortho_loss": ortho,
+            "q_loss": q_loss,
+        }
         return loss, {k: v.item() for k, v in metrics.items()}
 
     def _update_fb(self, obs_n, action, next_obs_n, z) -> dict[str, float]:
@@ -195,8 +206,10 @@ class FBAgent:
     @torch.no_grad()
     def _update_targets(self) -> None:
         tau = self.cfg.target_tau
-        for net, target in ((self.networks._forward_map, self.target_forward),
-                            (self.networks._backward_map, self.target_backward)):
+        for net, target in (
+            (self.networks._forward_map, self.target_forward),
+            (self.networks._backward_map, self.target_backward),
+        ):
             for p, tp in zip(net.parameters(), target.parameters()):
                 tp.lerp_(p, tau)
 

@@ -28,8 +28,13 @@ from training.config import TrainConfig
 from training.fb import FBAgent, MotionSet
 
 # Logged from each quick evaluation; the first one picks the best checkpoint.
-QUICK_EVAL_KEYS = ("standing/reward/zero_shot", "standing/reward/random_z", "standing/reward/zero_action",
-                   "standing/upright/zero_shot", "standing/wins/zero_shot")
+QUICK_EVAL_KEYS = (
+    "standing/reward/zero_shot",
+    "standing/reward/random_z",
+    "standing/reward/zero_action",
+    "standing/upright/zero_shot",
+    "standing/wins/zero_shot",
+)
 
 
 def record_motions(cfg: TrainConfig, env, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
@@ -55,12 +60,19 @@ def motion_transitions(episodes: list[dict[str, np.ndarray]], motions: MotionSet
 
     The scripts record no ctrl, so relabelling sees zero control on these rows (the suite's small-control factor 1).
     """
+
     def next_state(key: str) -> np.ndarray:
         return np.concatenate([e[key][1:] for e in episodes]).astype(np.float32)
 
     action = motions.action.numpy()
-    return {"obs": motions.obs.numpy(), "action": action, "next_obs": motions.next_obs.numpy(),
-            "next_qpos": next_state("qpos"), "next_qvel": next_state("qvel"), "ctrl": np.zeros_like(action)}
+    return {
+        "obs": motions.obs.numpy(),
+        "action": action,
+        "next_obs": motions.next_obs.numpy(),
+        "next_qpos": next_state("qpos"),
+        "next_qvel": next_state("qvel"),
+        "ctrl": np.zeros_like(action),
+    }
 
 
 def git_commit() -> str:
@@ -87,7 +99,11 @@ class Run:
         self.env_steps = 0
         self.wall_s = 0.0
         self.best_score = -np.inf
-        self.motion_episodes = record_motions(cfg, sim.make_backend(backend_spec(cfg)), self.rng) if cfg.bc_coef > 0 or cfg.motion_z_ratio > 0 else []
+        self.motion_episodes = (
+            record_motions(cfg, sim.make_backend(backend_spec(cfg)), self.rng)
+            if cfg.bc_coef > 0 or cfg.motion_z_ratio > 0
+            else []
+        )
         self.motions = MotionSet.from_episodes(self.motion_episodes, cfg.seq_length) if self.motion_episodes else None
         self.warm_start_from: dict | None = None  # the source of --init-from and its own training
         if not self.resume():
@@ -101,11 +117,16 @@ class Run:
         """Networks from `init_from`; what that model's own training was goes into this run's metadata."""
         source = model.load(self.cfg.init_from)
         if source.config != self.agent.model_config:
-            raise ValueError(f"--init-from {self.cfg.init_from}: its model config differs from this run's "
-                             f"(z_dim, hidden sizes, seq_length and actor_std must match)")
+            raise ValueError(
+                f"--init-from {self.cfg.init_from}: its model config differs from this run's "
+                f"(z_dim, hidden sizes, seq_length and actor_std must match)"
+            )
         self.agent.warm_start(source)
         trained = source.metadata.get("training", {})
-        return {"checkpoint": self.cfg.init_from, **{k: trained.get(k) for k in ("updates", "env_steps", "wall_hours", "git_commit")}}
+        return {
+            "checkpoint": self.cfg.init_from,
+            **{k: trained.get(k) for k in ("updates", "env_steps", "wall_hours", "git_commit")},
+        }
 
     # -- the loop -------------------------------------------------------------------------------------------------
 
@@ -153,7 +174,7 @@ class Run:
         return checkpoint
 
     def data_stats(self) -> dict[str, float]:
-        recent = self.buffer.arrays["next_qpos"][max(0, self.buffer.cursor - 5000): self.buffer.cursor]
+        recent = self.buffer.arrays["next_qpos"][max(0, self.buffer.cursor - 5000) : self.buffer.cursor]
         return {
             "episodes": self.collector.episodes,
             "fall_fraction": self.collector.falls / max(1, self.collector.episodes),
@@ -174,19 +195,30 @@ class Run:
         metadata = {
             "backend": env.spec(),
             "control_dt": env.control_dt,
-            "training": {"config": cfg.to_dict(), "git_commit": git_commit(), "updates": self.agent.updates,
-                         "env_steps": self.env_steps, "wall_hours": round(self.wall_s / 3600, 3),
-                         "dataset_size": self.buffer.size, "motion_transitions": len(self.motions or []),
-                         "warm_start": self.warm_start_from},
+            "training": {
+                "config": cfg.to_dict(),
+                "git_commit": git_commit(),
+                "updates": self.agent.updates,
+                "env_steps": self.env_steps,
+                "wall_hours": round(self.wall_s / 3600, 3),
+                "dataset_size": self.buffer.size,
+                "motion_transitions": len(self.motions or []),
+                "warm_start": self.warm_start_from,
+            },
         }
         bfm = self.agent.to_bfm(metadata)
         bfm.save(folder)
         index = self.rng.choice(self.buffer.size, size=min(cfg.buffer_export_size, self.buffer.size), replace=False)
         arrays = self.buffer.arrays
-        model.save_inference_buffer(folder, {
-            "qpos": arrays["next_qpos"][index], "qvel": arrays["next_qvel"][index],
-            "ctrl": arrays["ctrl"][index].astype(np.float16), "action": arrays["action"][index].astype(np.float16),
-        })
+        model.save_inference_buffer(
+            folder,
+            {
+                "qpos": arrays["next_qpos"][index],
+                "qvel": arrays["next_qvel"][index],
+                "ctrl": arrays["ctrl"][index].astype(np.float16),
+                "action": arrays["action"][index].astype(np.float16),
+            },
+        )
         return folder
 
     def export_and_evaluate(self) -> None:
@@ -206,8 +238,12 @@ class Run:
         state = {
             "agent": self.agent.state_dict(),
             "buffer": {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in self.buffer.state_dict().items()},
-            "buffer_cursor": self.buffer.cursor, "env_steps": self.env_steps, "wall_s": self.wall_s, "best_score": self.best_score,
-            "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+            "buffer_cursor": self.buffer.cursor,
+            "env_steps": self.env_steps,
+            "wall_s": self.wall_s,
+            "best_score": self.best_score,
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
             "warm_start": self.warm_start_from,
         }
         tmp = self.dir / "snapshot.pt.tmp"
@@ -255,7 +291,7 @@ def plot_log(log_file: Path, png: Path) -> None:
         ax.plot([r["updates"] for r in losses], [r.get(key, np.nan) for r in losses])
         ax.set_title(key)
         ax.set_xlabel("updates")
-    for name in (evals[0]["eval"] if evals else {}):
+    for name in evals[0]["eval"] if evals else {}:
         axes[-1].plot([r["updates"] for r in evals], [r["eval"][name] for r in evals], marker="o", label=name)
     axes[-1].set_title("quick evaluation")
     if evals:

@@ -89,8 +89,10 @@ def test_missing_folder_and_bad_json(tmp_path):
 
 
 def test_inference_buffer_round_trip(tmp_path):
-    arrays = {"qpos": np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32),
-              "action": np.ones((5, 2), np.float16)}
+    arrays = {
+        "qpos": np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32),
+        "action": np.ones((5, 2), np.float16),
+    }
     assert model.load_inference_buffer(tmp_path) is None
     model.save_inference_buffer(tmp_path, arrays)
     loaded = model.load_inference_buffer(tmp_path)

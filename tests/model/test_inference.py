@@ -75,7 +75,8 @@ def test_lstsq_matches_numpy_lstsq(bfm):
 def test_tracking_of_constant_clip_is_goal_and_windows_match_loop(bfm):
     frame = rng_obs(1)
     np.testing.assert_allclose(
-        bfm.infer_tracking(np.repeat(frame, 10, axis=0)).numpy(), np.repeat(bfm.infer_goal(frame).numpy(), 10, 0),
+        bfm.infer_tracking(np.repeat(frame, 10, axis=0)).numpy(),
+        np.repeat(bfm.infer_goal(frame).numpy(), 10, 0),
         atol=1e-5,
     )
     clip = rng_obs(11, seed=8)

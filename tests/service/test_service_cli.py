@@ -13,6 +13,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+
 from service.testing import free_port
 
 ROOT = Path(__file__).resolve().parents[2]

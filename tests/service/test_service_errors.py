@@ -127,10 +127,9 @@ def test_an_oversized_websocket_message_closes_the_stream_with_1009(strict_serve
 
 def test_websocket_needs_the_api_key(strict_server):
     url = strict_server.url.replace("http", "ws") + "/act/stream"
-    with pytest.raises((ConnectionClosed, Exception)):
-        with connect(url) as ws:
-            ws.send(json.dumps({"obs": OBS, "z": Z}))
-            ws.recv()
+    with pytest.raises((ConnectionClosed, Exception)), connect(url) as ws:
+        ws.send(json.dumps({"obs": OBS, "z": Z}))
+        ws.recv()
     with connect(url, additional_headers={"X-API-Key": "test-key-0123456789"}) as ws:
         ws.send(json.dumps({"obs": OBS, "z": Z}))
         assert len(json.loads(ws.recv())["action"]) == 21

@@ -135,8 +135,9 @@ def test_leg_scale_shrinks_only_leg_and_abdomen_targets():
     env = sim.make_backend({"id": "dmc_humanoid", "actuation": "pd", "pd_scale": 0.5, "pd_leg_scale": 0.1})
     span = env.action_to_ctrl(np.ones(env.action_dim)) - env.standing_angles
     half_range = 0.5 * (env.joint_range[:, 1] - env.joint_range[:, 0])
-    arms = np.array([n.startswith(("left_shoulder", "right_shoulder", "left_elbow", "right_elbow"))
-                     for n in env.actuator_names])
+    arms = np.array(
+        [n.startswith(("left_shoulder", "right_shoulder", "left_elbow", "right_elbow")) for n in env.actuator_names]
+    )
     unclipped = env.standing_angles + np.where(arms, 0.5, 0.1) * half_range <= env.joint_range[:, 1]
     np.testing.assert_allclose(span[unclipped], (np.where(arms, 0.5, 0.1) * half_range)[unclipped])
     np.testing.assert_allclose(env.targets_to_action(env.action_to_ctrl(np.full(21, 0.3)))[unclipped], 0.3)

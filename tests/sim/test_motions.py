@@ -85,8 +85,18 @@ def test_bad_clip_files_are_rejected(tmp_path):
 
 def test_motion_scripts_play(pd_env):
     names = sim.motion_script_names()
-    for required in ["stand_sway", "raise_left_arm", "raise_right_arm", "raise_both_arms", "squat",
-                     "lean_forward", "reach", "kneel", "step_in_place", "turn"]:
+    for required in [
+        "stand_sway",
+        "raise_left_arm",
+        "raise_right_arm",
+        "raise_both_arms",
+        "squat",
+        "lean_forward",
+        "reach",
+        "kneel",
+        "step_in_place",
+        "turn",
+    ]:
         assert required in names
     out = sim.play_motion_script(pd_env, "squat", seed=0, duration=1.0)
     T = 40

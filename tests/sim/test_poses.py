@@ -1,21 +1,29 @@
 """Named goal poses are valid static states and give observations."""
 
+import mujoco
 import numpy as np
 import pytest
 
 import sim
-from sim.humanoid import kinematic_model
+from sim.humanoid import kinematic_model, lowest_point
 from sim.poses import GROUND_TOLERANCE, MAX_PENETRATION
-from sim.humanoid import lowest_point
-
-import mujoco
 
 
 def test_at_least_ten_poses():
     names = sim.pose_names()
     assert len(names) >= 10
-    for required in ["standing", "t_pose", "arms_up", "crouch", "sit", "lie_back", "lie_front", "kneel", "one_leg",
-                     "lean_forward"]:
+    for required in [
+        "standing",
+        "t_pose",
+        "arms_up",
+        "crouch",
+        "sit",
+        "lie_back",
+        "lie_front",
+        "kneel",
+        "one_leg",
+        "lean_forward",
+    ]:
         assert required in names
 
 

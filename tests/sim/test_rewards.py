@@ -31,8 +31,21 @@ def test_registry_describes_every_reward():
     described = sim.describe_rewards()
     names = sim.reward_names()
     assert set(described) == set(names)
-    for required in ["stand", "walk", "run", "move", "raise_arms", "crouch", "sit", "lie_down", "spin", "jump",
-                     "head_height", "hands_height", "still"]:
+    for required in [
+        "stand",
+        "walk",
+        "run",
+        "move",
+        "raise_arms",
+        "crouch",
+        "sit",
+        "lie_down",
+        "spin",
+        "jump",
+        "head_height",
+        "hands_height",
+        "still",
+    ]:
         assert required in names
     json.dumps(described)
     for entry in described.values():
@@ -61,8 +74,12 @@ def test_rewards_react_to_their_features(torque_env):
     spin = np.zeros((1, 27))
     spin[0, 5] = 6.0  # yaw rate of an upright torso
     assert sim.parse_reward({"name": "spin"})(sim.extract_features(torque_env, stand[None], spin))[0] > 0.9
-    assert sim.parse_reward({"name": "spin", "params": {"speed": -5}})(
-        sim.extract_features(torque_env, stand[None], spin))[0] == 0.0
+    assert (
+        sim.parse_reward({"name": "spin", "params": {"speed": -5}})(
+            sim.extract_features(torque_env, stand[None], spin)
+        )[0]
+        == 0.0
+    )
 
 
 def _terms(feats):
@@ -73,9 +90,11 @@ def _terms(feats):
 
 def test_compositions_follow_their_formulas(feats):
     a, b = _terms(feats)
-    terms = [{"weight": 0.3, "name": "stand"},
-             {"weight": 0.7, "name": "raise_arms", "params": {"left": "low", "right": "mid"}}]
-    get = lambda combine: sim.parse_reward({"combine": combine, "terms": terms})(feats)  # noqa: E731
+    terms = [
+        {"weight": 0.3, "name": "stand"},
+        {"weight": 0.7, "name": "raise_arms", "params": {"left": "low", "right": "mid"}},
+    ]
+    get = lambda combine: sim.parse_reward({"combine": combine, "terms": terms})(feats)
     np.testing.assert_allclose(get("sum"), 0.3 * a + 0.7 * b)
     np.testing.assert_allclose(get("product"), a**0.3 * b**0.7)
     np.testing.assert_allclose(get("geometric"), (a**0.3 * b**0.7) ** (1 / 1.0))
@@ -95,10 +114,13 @@ def test_product_with_a_zero_term_is_zero(feats, torque_env):
 
 
 def test_nested_composition_and_range(feats):
-    spec = {"combine": "sum", "terms": [
-        {"weight": 0.5, "name": "still"},
-        {"weight": 0.5, "combine": "geometric", "terms": [{"name": "stand"}, {"weight": 2, "name": "jump"}]},
-    ]}
+    spec = {
+        "combine": "sum",
+        "terms": [
+            {"weight": 0.5, "name": "still"},
+            {"weight": 0.5, "combine": "geometric", "terms": [{"name": "stand"}, {"weight": 2, "name": "jump"}]},
+        ],
+    }
     reward = sim.parse_reward(spec)
     r = reward(feats)
     assert reward.range == (0.0, 1.0)
@@ -109,21 +131,27 @@ def test_nested_composition_and_range(feats):
     np.testing.assert_allclose(r, 0.5 * still + 0.5 * (stand * jump**2) ** (1 / 3))
 
 
-@pytest.mark.parametrize("spec, message", [
-    ({"name": "fly"}, "allowed: \\['crouch'"),
-    ({"name": "move", "params": {"sped": 1}}, "allowed params.*speed"),
-    ({"name": "move", "params": {"speed": "fast"}}, "finite number"),
-    ({"name": "move", "params": {"speed": -1}}, ">= 0"),
-    ({"name": "raise_arms", "params": {"left": "up"}}, "one of \\['low', 'mid', 'high'\\]"),
-    ({"name": "head_height", "params": {"low": 1.0, "high": 0.5}}, "high must be >= low"),
-    ({"combine": "average", "terms": [{"name": "stand"}]}, "allowed: \\['sum', 'product', 'min', 'max', 'geometric'\\]"),
-    ({"combine": "sum", "terms": []}, "non-empty"),
-    ({"combine": "product", "terms": [{"weight": 0, "name": "stand"}]}, "weights > 0"),
-    ({"combine": "sum", "terms": [{"weight": float("nan"), "name": "stand"}]}, "finite"),
-    ({"combine": "sum", "terms": [{"name": "stand"}], "extra": 1}, "unknown keys"),
-    ({"name": "stand", "weight": 2}, "unknown keys"),
-    ("stand", "must be a dict"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"name": "fly"}, "allowed: \\['crouch'"),
+        ({"name": "move", "params": {"sped": 1}}, "allowed params.*speed"),
+        ({"name": "move", "params": {"speed": "fast"}}, "finite number"),
+        ({"name": "move", "params": {"speed": -1}}, ">= 0"),
+        ({"name": "raise_arms", "params": {"left": "up"}}, "one of \\['low', 'mid', 'high'\\]"),
+        ({"name": "head_height", "params": {"low": 1.0, "high": 0.5}}, "high must be >= low"),
+        (
+            {"combine": "average", "terms": [{"name": "stand"}]},
+            "allowed: \\['sum', 'product', 'min', 'max', 'geometric'\\]",
+        ),
+        ({"combine": "sum", "terms": []}, "non-empty"),
+        ({"combine": "product", "terms": [{"weight": 0, "name": "stand"}]}, "weights > 0"),
+        ({"combine": "sum", "terms": [{"weight": float("nan"), "name": "stand"}]}, "finite"),
+        ({"combine": "sum", "terms": [{"name": "stand"}], "extra": 1}, "unknown keys"),
+        ({"name": "stand", "weight": 2}, "unknown keys"),
+        ("stand", "must be a dict"),
+    ],
+)
 def test_bad_specs_are_clear_errors(spec, message):
     with pytest.raises(ValueError, match=message):
         sim.parse_reward(spec)

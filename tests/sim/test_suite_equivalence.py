@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from sim_helpers import random_states
 from dm_control import suite
+from sim_helpers import random_states
 
 import sim
 

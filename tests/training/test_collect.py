@@ -21,8 +21,12 @@ def test_fallen_reset_episodes_run_their_full_length_on_the_floor():
     # The suite's reset drops the body from 1.5 m: its head starts high, and the episode must not end at landing.
     collector, buffer = collect("random", steps=60)
     assert collector.episodes == 2 and collector.falls == 0
-    head = np.array([collector.envs[0].extract_features(q[None].astype(np.float64), v[None].astype(np.float64)).head_height[0]
-                     for q, v in zip(buffer.arrays["next_qpos"][-10:], buffer.arrays["next_qvel"][-10:])])
+    head = np.array(
+        [
+            collector.envs[0].extract_features(q[None].astype(np.float64), v[None].astype(np.float64)).head_height[0]
+            for q, v in zip(buffer.arrays["next_qpos"][-10:], buffer.arrays["next_qvel"][-10:])
+        ]
+    )
     assert (head < 0.8).all()
 
 

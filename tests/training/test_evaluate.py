@@ -11,8 +11,15 @@ from training.evaluate import EvalConfig, evaluate, main, method_stats
 from training.synthetic import synthetic_checkpoint
 
 STEPS = 20
-CONFIG = EvalConfig.quick(episode_length=STEPS, random_z=4, goal_states=2, tracking_trajectories=2,
-                          tracking_length=12, tracking_random_z=2, batch_size=48)
+CONFIG = EvalConfig.quick(
+    episode_length=STEPS,
+    random_z=4,
+    goal_states=2,
+    tracking_trajectories=2,
+    tracking_length=12,
+    tracking_random_z=2,
+    batch_size=48,
+)
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +98,21 @@ def test_method_stats_best_of_is_picked_after_the_fact():
 
 
 def test_cli_quick(checkpoint, capsys):
-    main([str(checkpoint), "--quick", "--episodes", "1", "--episode-length", "5", "--rewards", "stand", "walk",
-          "--random-z", "2", "--no-write"])
+    main(
+        [
+            str(checkpoint),
+            "--quick",
+            "--episodes",
+            "1",
+            "--episode-length",
+            "5",
+            "--rewards",
+            "stand",
+            "walk",
+            "--random-z",
+            "2",
+            "--no-write",
+        ]
+    )
     out = capsys.readouterr().out
     assert "| stand |" in out and "| walk |" in out

@@ -16,10 +16,23 @@ from training.train import Run
 
 
 def tiny(tmp_path, **overrides) -> TrainConfig:
-    options = dict(run_dir=str(tmp_path / "run"), num_envs=2, z_dim=8, hidden_dim=32, b_hidden_dim=32,
-                   batch_size=32, bc_batch_size=16, warmup_steps=0, buffer_capacity=5_000,
-                   motion_episodes_per_script=1, buffer_export_size=200, eval_every=0, log_every=5,
-                   snapshot_minutes=1e9, total_updates=20)
+    options = dict(
+        run_dir=str(tmp_path / "run"),
+        num_envs=2,
+        z_dim=8,
+        hidden_dim=32,
+        b_hidden_dim=32,
+        batch_size=32,
+        bc_batch_size=16,
+        warmup_steps=0,
+        buffer_capacity=5_000,
+        motion_episodes_per_script=1,
+        buffer_export_size=200,
+        eval_every=0,
+        log_every=5,
+        snapshot_minutes=1e9,
+        total_updates=20,
+    )
     return TrainConfig(**(options | overrides))
 
 
@@ -81,7 +94,10 @@ def test_resume_continues_from_the_snapshot(tmp_path):
     assert all(torch.equal(state[k], weights[k]) for k in weights)
     np.testing.assert_array_equal(resumed.buffer.arrays["obs"][:buffer_size], first.buffer.arrays["obs"][:buffer_size])
     resumed.train()
-    assert resumed.agent.updates == 25 and model.load(tmp_path / "run" / "checkpoint").metadata["training"]["updates"] == 25
+    assert (
+        resumed.agent.updates == 25
+        and model.load(tmp_path / "run" / "checkpoint").metadata["training"]["updates"] == 25
+    )
 
 
 def test_a_resumed_run_takes_changed_learning_rates_and_logs_the_change(tmp_path):
@@ -89,8 +105,12 @@ def test_a_resumed_run_takes_changed_learning_rates_and_logs_the_change(tmp_path
     forked = Run(tiny(tmp_path, total_updates=5, lr_b=3e-5))
     assert [g["lr"] for g in forked.agent.fb_optimizer.param_groups] == [1e-4, 3e-5]
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
-    assert log[-1] == {"updates": 5, "env_steps": forked.env_steps, "wall_s": round(forked.wall_s, 1),
-                       "config_changed": {"lr_b": [1e-4, 3e-5]}}
+    assert log[-1] == {
+        "updates": 5,
+        "env_steps": forked.env_steps,
+        "wall_s": round(forked.wall_s, 1),
+        "config_changed": {"lr_b": [1e-4, 3e-5]},
+    }
     assert json.loads((tmp_path / "run" / "config.json").read_text())["lr_b"] == 3e-5
 
 

@@ -1,9 +1,9 @@
 """Python client for the humanoid BFM inference service: `Client`, `AsyncClient`, the reward builder `R`.
 
-    from bfm_client import Client, R
-    with Client("http://127.0.0.1:8000") as client:
-        z = client.infer_reward(reward=R.move(speed=2) * R.raise_arms("high", "high")).z
-        action = client.act(obs, z)
+from bfm_client import Client, R
+with Client("http://127.0.0.1:8000") as client:
+    z = client.infer_reward(reward=R.move(speed=2) * R.raise_arms("high", "high")).z
+    action = client.act(obs, z)
 """
 
 from bfm_client.async_client import AsyncClient
@@ -13,7 +13,19 @@ from bfm_client.results import Frame, ModelInfo, Summary, ZResult
 from bfm_client.rewards import R, Reward
 
 __all__ = [
-    "AsyncClient", "BFMError", "Client", "ConnectionFailed", "Frame", "ModelInfo", "ProtocolError", "R", "Reward",
-    "ServerError", "Summary", "Timeout", "TransportError", "ZResult",
+    "AsyncClient",
+    "BFMError",
+    "Client",
+    "ConnectionFailed",
+    "Frame",
+    "ModelInfo",
+    "ProtocolError",
+    "R",
+    "Reward",
+    "ServerError",
+    "Summary",
+    "Timeout",
+    "TransportError",
+    "ZResult",
 ]
 __version__ = "0.1.0"

@@ -18,8 +18,15 @@ from bfm_client.stream import AsyncActStream
 class AsyncClient(Methods):
     """The asyncio `Client`: `async with AsyncClient(base_url) as client: z = (await client.infer_goal("t_pose")).z`."""
 
-    def __init__(self, base_url: str | None = None, api_key: str | None = None, timeout: float = 30.0,
-                 retries: int = 3, wire: str = "auto", transport: httpx.AsyncBaseTransport | None = None) -> None:
+    def __init__(
+        self,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        timeout: float = 30.0,
+        retries: int = 3,
+        wire: str = "auto",
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
         super().__init__(base_url, api_key, timeout, retries, wire)
         self._http = httpx.AsyncClient(base_url=self.base_url, headers=self.headers, transport=transport)
 

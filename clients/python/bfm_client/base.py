@@ -33,8 +33,14 @@ def _writer(path: str | os.PathLike) -> Any:
 class Methods:
     """One method per endpoint. `base_url` and `api_key` default to $BFM_URL and $BFM_API_KEY."""
 
-    def __init__(self, base_url: str | None = None, api_key: str | None = None, timeout: float = 30.0,
-                 retries: int = 3, wire: str = "auto") -> None:
+    def __init__(
+        self,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        timeout: float = 30.0,
+        retries: int = 3,
+        wire: str = "auto",
+    ) -> None:
         if wire not in WIRES:
             raise ValueError(f"wire must be one of {list(WIRES)}, got {wire!r}")
         self.base_url = (base_url or os.environ.get("BFM_URL") or DEFAULT_URL).rstrip("/")
@@ -63,20 +69,40 @@ class Methods:
         """GET /model -> ModelInfo: dimensions, backend, checkpoint, reward/pose/clip names, limits."""
         return self._call(calls.model_info())
 
-    def infer_reward(self, samples: tuple[ArrayLike, ArrayLike] | None = None, *, reward: RewardLike | None = None,
-                     weighted: bool = False, method: str | None = None, ridge: float | None = None,
-                     num_samples: int | None = None, seed: int | None = None):
+    def infer_reward(
+        self,
+        samples: tuple[ArrayLike, ArrayLike] | None = None,
+        *,
+        reward: RewardLike | None = None,
+        weighted: bool = False,
+        method: str | None = None,
+        ridge: float | None = None,
+        num_samples: int | None = None,
+        seed: int | None = None,
+    ):
         """POST /infer/reward -> ZResult: z from `samples=(next_obs (N, obs_dim), reward (N,))`, or from
         `reward=` (an `R` expression, a library name or a spec dict) relabelling the server's buffer."""
         return self._call(calls.infer_reward(samples, reward, weighted, method, ridge, num_samples, seed))
 
-    def infer_goal(self, pose: str | None = None, *, qpos: ArrayLike | None = None, qvel: ArrayLike | None = None,
-                   obs: ArrayLike | None = None):
+    def infer_goal(
+        self,
+        pose: str | None = None,
+        *,
+        qpos: ArrayLike | None = None,
+        qvel: ArrayLike | None = None,
+        obs: ArrayLike | None = None,
+    ):
         """POST /infer/goal -> ZResult: z to reach a pose name, a qpos (and qvel), or an observation."""
         return self._call(calls.infer_goal(pose, qpos, qvel, obs))
 
-    def infer_tracking(self, clip: str | None = None, *, qpos: ArrayLike | None = None, fps: float | None = None,
-                       obs: ArrayLike | None = None):
+    def infer_tracking(
+        self,
+        clip: str | None = None,
+        *,
+        qpos: ArrayLike | None = None,
+        fps: float | None = None,
+        obs: ArrayLike | None = None,
+    ):
         """POST /infer/tracking -> ZResult with z (steps, z_dim): a clip name, (T, nq) qpos at fps, or (T, obs_dim)."""
         return self._call(calls.infer_tracking(clip, qpos, fps, obs))
 
@@ -92,19 +118,66 @@ class Methods:
         """WS /act/stream as a context manager: `stream.send(obs, z=None) -> action`; z is kept between frames."""
         return self._ws(ws_url(self.base_url), z, mean)
 
-    def rollout(self, z: ArrayLike | None = None, *, reward: RewardLike | None = None, goal: str | dict | None = None,
-                tracking: str | dict | None = None, steps: int | None = None, seed: int | None = None,
-                init: str | dict = "default", score: RewardLike | None = None, method: str | None = None,
-                weighted: bool = False, mean: bool = True):
+    def rollout(
+        self,
+        z: ArrayLike | None = None,
+        *,
+        reward: RewardLike | None = None,
+        goal: str | dict | None = None,
+        tracking: str | dict | None = None,
+        steps: int | None = None,
+        seed: int | None = None,
+        init: str | dict = "default",
+        score: RewardLike | None = None,
+        method: str | None = None,
+        weighted: bool = False,
+        mean: bool = True,
+    ):
         """POST /rollout: an iterator of `Frame`s, then one `Summary`. One task: z, reward, goal or tracking."""
-        return self._stream(calls.rollout(z=z, reward=reward, goal=goal, tracking=tracking, steps=steps, seed=seed,
-                                          init=init, score=score, method=method, weighted=weighted, mean=mean))
+        return self._stream(
+            calls.rollout(
+                z=z,
+                reward=reward,
+                goal=goal,
+                tracking=tracking,
+                steps=steps,
+                seed=seed,
+                init=init,
+                score=score,
+                method=method,
+                weighted=weighted,
+                mean=mean,
+            )
+        )
 
-    def record(self, path: str | os.PathLike, z: ArrayLike | None = None, *, reward: RewardLike | None = None,
-               goal: str | dict | None = None, tracking: str | dict | None = None, steps: int | None = None,
-               seed: int | None = None, init: str | dict = "default", score: RewardLike | None = None,
-               method: str | None = None, weighted: bool = False, mean: bool = True):
+    def record(
+        self,
+        path: str | os.PathLike,
+        z: ArrayLike | None = None,
+        *,
+        reward: RewardLike | None = None,
+        goal: str | dict | None = None,
+        tracking: str | dict | None = None,
+        steps: int | None = None,
+        seed: int | None = None,
+        init: str | dict = "default",
+        score: RewardLike | None = None,
+        method: str | None = None,
+        weighted: bool = False,
+        mean: bool = True,
+    ):
         """POST /rollout with format "rrd": write the server's rerun recording to `path` and return the Path."""
-        call = calls.record(z=z, reward=reward, goal=goal, tracking=tracking, steps=steps, seed=seed, init=init,
-                            score=score, method=method, weighted=weighted, mean=mean)
+        call = calls.record(
+            z=z,
+            reward=reward,
+            goal=goal,
+            tracking=tracking,
+            steps=steps,
+            seed=seed,
+            init=init,
+            score=score,
+            method=method,
+            weighted=weighted,
+            mean=mean,
+        )
         return self._call(Call(**{**call.__dict__, "parse": _writer(path)}))

@@ -34,13 +34,21 @@ def model_info() -> Call:
     return Call("GET", "/model", parse=ModelInfo.parse)
 
 
-def infer_reward(samples=None, reward=None, weighted=False, method=None, ridge=None, num_samples=None,
-                 seed=None) -> Call:
+def infer_reward(
+    samples=None, reward=None, weighted=False, method=None, ridge=None, num_samples=None, seed=None
+) -> Call:
     if samples is not None:
         next_obs, rewards = samples
         samples = {"next_obs": _array(next_obs), "reward": _array(rewards)}
-    body = _body(samples=samples, reward=None if reward is None else as_spec(reward), method=method, ridge=ridge,
-                 num_samples=num_samples, seed=seed, weighted=weighted or None)
+    body = _body(
+        samples=samples,
+        reward=None if reward is None else as_spec(reward),
+        method=method,
+        ridge=ridge,
+        num_samples=num_samples,
+        seed=seed,
+        weighted=weighted or None,
+    )
     return Call("POST", "/infer/reward", body, parse=ZResult.parse)
 
 
@@ -73,32 +81,70 @@ def value(obs: ArrayLike, action: ArrayLike, z_policy: ArrayLike, z_reward: Arra
 def _task(value: Any, key: str) -> dict[str, Any] | None:
     # A bare name is the common case: goal="t_pose", tracking="squat".
     if value is None or isinstance(value, dict):
-        return None if value is None else {k: _array(v) if isinstance(v, (list, np.ndarray)) else v
-                                           for k, v in value.items()}
+        return (
+            None
+            if value is None
+            else {k: _array(v) if isinstance(v, (list, np.ndarray)) else v for k, v in value.items()}
+        )
     if isinstance(value, str):
         return {key: value}
     raise TypeError(f"expected a name or a dict, got {type(value).__name__}")
 
 
-def rollout_body(z=None, reward: Reward | str | dict | None = None, goal=None, tracking=None, *, method=None,
-                 weighted=False, score=None, steps=None, seed=None, init="default", mean=True, fmt="jsonl") -> dict:
+def rollout_body(
+    z=None,
+    reward: Reward | str | dict | None = None,
+    goal=None,
+    tracking=None,
+    *,
+    method=None,
+    weighted=False,
+    score=None,
+    steps=None,
+    seed=None,
+    init="default",
+    mean=True,
+    fmt="jsonl",
+) -> dict:
     init = init if isinstance(init, str) else _task(init, "pose")
-    return _body(z=_array(z), reward=None if reward is None else as_spec(reward), goal=_task(goal, "pose"),
-                 tracking=_task(tracking, "clip"), method=method, weighted=weighted or None,
-                 score=None if score is None else as_spec(score), steps=steps, seed=seed,
-                 init=None if init == "default" else init, mean=None if mean else False,
-                 format=None if fmt == "jsonl" else fmt)
+    return _body(
+        z=_array(z),
+        reward=None if reward is None else as_spec(reward),
+        goal=_task(goal, "pose"),
+        tracking=_task(tracking, "clip"),
+        method=method,
+        weighted=weighted or None,
+        score=None if score is None else as_spec(score),
+        steps=steps,
+        seed=seed,
+        init=None if init == "default" else init,
+        mean=None if mean else False,
+        format=None if fmt == "jsonl" else fmt,
+    )
 
 
 def rollout(**options: Any) -> Call:
     # Not idempotent: a resend would run (and bill) a second simulation; only connect failures are retried.
-    return Call("POST", "/rollout", rollout_body(**options), idempotent=False, parse=rollout_item,
-                read_timeout=ROLLOUT_READ_TIMEOUT)
+    return Call(
+        "POST",
+        "/rollout",
+        rollout_body(**options),
+        idempotent=False,
+        parse=rollout_item,
+        read_timeout=ROLLOUT_READ_TIMEOUT,
+    )
 
 
 def record(**options: Any) -> Call:
-    return Call("POST", "/rollout", rollout_body(**options, fmt="rrd"), idempotent=False, raw=True, parse=bytes,
-                read_timeout=ROLLOUT_READ_TIMEOUT)
+    return Call(
+        "POST",
+        "/rollout",
+        rollout_body(**options, fmt="rrd"),
+        idempotent=False,
+        raw=True,
+        parse=bytes,
+        read_timeout=ROLLOUT_READ_TIMEOUT,
+    )
 
 
 def rollout_item(payload: dict[str, Any]) -> Frame | Summary:

@@ -13,15 +13,15 @@ EXAMPLES = {
     "serve": "bfm serve --checkpoint checkpoints/default --port 8000\nBFM_API_KEY=secret bfm serve --host 0.0.0.0",
     "info": "bfm info\nbfm info --json --url http://gpu-box:8000",
     "reward": "bfm infer reward --reward walk\n"
-              "bfm infer reward --reward move:speed=2 --reward raise_arms:left=high,right=high --out z.npy\n"
-              "bfm infer reward --reward-json '{\"combine\": \"sum\", \"terms\": [{\"name\": \"stand\"}, "
-              "{\"weight\": 0.5, \"name\": \"still\"}]}'\n"
-              "bfm infer reward --samples samples.npz --weighted   # arrays next_obs (N, obs_dim), reward (N,)",
+    "bfm infer reward --reward move:speed=2 --reward raise_arms:left=high,right=high --out z.npy\n"
+    'bfm infer reward --reward-json \'{"combine": "sum", "terms": [{"name": "stand"}, '
+    '{"weight": 0.5, "name": "still"}]}\'\n'
+    "bfm infer reward --samples samples.npz --weighted   # arrays next_obs (N, obs_dim), reward (N,)",
     "goal": "bfm infer goal --pose t_pose\nbfm infer goal --qpos pose.npy --out z.npy",
     "tracking": "bfm infer tracking --clip squat --out squat_z.npy",
     "rollout": "bfm rollout --reward walk --steps 400 --rrd walk.rrd && rerun walk.rrd\n"
-               "bfm rollout --goal t_pose --steps 200 --jsonl frames.jsonl\nbfm rollout --clip squat --rrd squat.rrd\n"
-               "bfm rollout --z z.npy --score stand --init random --seed 1",
+    "bfm rollout --goal t_pose --steps 200 --jsonl frames.jsonl\nbfm rollout --clip squat --rrd squat.rrd\n"
+    "bfm rollout --z z.npy --score stand --init random --seed 1",
     "bench": "bfm bench\nbfm bench --n 500 --batch 64",
 }
 EXAMPLES["infer"] = "\n".join(EXAMPLES[k].splitlines()[0] for k in ("reward", "goal", "tracking"))
@@ -32,17 +32,30 @@ def _epilog(name: str) -> str:
 
 
 def _parser(name: str, parent: argparse._SubParsersAction, help: str, common: list) -> argparse.ArgumentParser:
-    return parent.add_parser(name, help=help, description=help, parents=common,
-                             epilog=_epilog(name),
-                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    return parent.add_parser(
+        name,
+        help=help,
+        description=help,
+        parents=common,
+        epilog=_epilog(name),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
 
 
 def _task_options(parser: argparse.ArgumentParser, rollout: bool) -> None:
-    parser.add_argument("--reward", action="append", metavar="NAME[:K=V,...]",
-                        help="a library reward, params after ':' (repeat to combine, see --combine)")
+    parser.add_argument(
+        "--reward",
+        action="append",
+        metavar="NAME[:K=V,...]",
+        help="a library reward, params after ':' (repeat to combine, see --combine)",
+    )
     parser.add_argument("--reward-json", metavar="JSON", help="a reward spec as JSON (name/params or a composition)")
-    parser.add_argument("--combine", default="product", choices=["product", "sum", "min", "max", "geometric"],
-                        help="how repeated --reward terms combine (default: product)")
+    parser.add_argument(
+        "--combine",
+        default="product",
+        choices=["product", "sum", "min", "max", "geometric"],
+        help="how repeated --reward terms combine (default: product)",
+    )
     parser.add_argument("--weighted", action="store_true", help="softmax-weighted reward inference")
     if rollout:
         parser.add_argument("--goal", metavar="POSE", help="reach a library pose (bfm info lists them)")

@@ -22,8 +22,15 @@ class Client(Methods):
     Use it as a context manager (or call `close()`) to release the connection pool.
     """
 
-    def __init__(self, base_url: str | None = None, api_key: str | None = None, timeout: float = 30.0,
-                 retries: int = 3, wire: str = "auto", transport: httpx.BaseTransport | None = None) -> None:
+    def __init__(
+        self,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        timeout: float = 30.0,
+        retries: int = 3,
+        wire: str = "auto",
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
         super().__init__(base_url, api_key, timeout, retries, wire)
         self._http = httpx.Client(base_url=self.base_url, headers=self.headers, transport=transport)
 

@@ -24,14 +24,20 @@ def serve(argv: list[str], examples: str) -> int:
     """`python -m service ARGS` in this interpreter: the server comes with the repository, not with the client."""
     spec = importlib.util.find_spec("service")
     if spec is None or not any((Path(p) / "__main__.py").exists() for p in spec.submodule_search_locations or []):
-        print("bfm serve: the server is not installed in this Python environment (no `service` package).\n"
-              "Install the repository that holds it (`pip install -e .` or `make setup` in its root), or run this\n"
-              "client against a server elsewhere with --url / $BFM_URL.", file=sys.stderr)
+        print(
+            "bfm serve: the server is not installed in this Python environment (no `service` package).\n"
+            "Install the repository that holds it (`pip install -e .` or `make setup` in its root), or run this\n"
+            "client against a server elsewhere with --url / $BFM_URL.",
+            file=sys.stderr,
+        )
         return 2
     if {"-h", "--help"} & set(argv):
-        print(f"usage: bfm serve [server flags]\n\n"
-              f"start the server: runs `{sys.executable} -m service` with these flags.\n\n"
-              f"examples:\n  {examples.replace(chr(10), chr(10) + '  ')}\n\nserver flags:", flush=True)
+        print(
+            f"usage: bfm serve [server flags]\n\n"
+            f"start the server: runs `{sys.executable} -m service` with these flags.\n\n"
+            f"examples:\n  {examples.replace(chr(10), chr(10) + '  ')}\n\nserver flags:",
+            flush=True,
+        )
     os.execv(sys.executable, [sys.executable, "-m", "service", *argv])  # the server replaces this process
     return 0  # not reached
 
@@ -85,15 +91,19 @@ def info(client: Client, args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(vars(model), indent=2))
         return 0
-    rewards = [f"{n}({', '.join(f'{k}={v}' for k, v in model.reward_details.get(n, {}).get('params', {}).items())})"
-               for n in model.rewards]
+    rewards = [
+        f"{n}({', '.join(f'{k}={v}' for k, v in model.reward_details.get(n, {}).get('params', {}).items())})"
+        for n in model.rewards
+    ]
     rows = {
         "server": client.base_url,
         "model": f"obs {model.obs_dim}, action {model.action_dim}, z {model.z_dim}, control dt {model.control_dt} s",
         "checkpoint": f"{model.checkpoint.get('name')} (sha256 {str(model.checkpoint.get('sha256'))[:12]})",
         "backend": json.dumps(model.backend),
         "buffer": f"{model.inference_buffer_size} states for reward inference",
-        "rewards": ", ".join(rewards), "poses": ", ".join(model.poses), "clips": ", ".join(model.clips),
+        "rewards": ", ".join(rewards),
+        "poses": ", ".join(model.poses),
+        "clips": ", ".join(model.clips),
         "limits": ", ".join(f"{k}={v}" for k, v in model.limits.items()),
     }
     for key, text in rows.items():
@@ -107,8 +117,9 @@ def infer(client: Client, args: argparse.Namespace) -> int:
         if args.samples:
             data = np.load(args.samples)
             samples = (data["next_obs"], data["reward"])
-        result = client.infer_reward(samples, reward=reward_of(args), weighted=args.weighted,
-                                     num_samples=args.num_samples, seed=args.seed)
+        result = client.infer_reward(
+            samples, reward=reward_of(args), weighted=args.weighted, num_samples=args.num_samples, seed=args.seed
+        )
     elif args.kind == "goal":
         result = client.infer_goal(args.pose, qpos=args.qpos and np.load(args.qpos), obs=args.obs and np.load(args.obs))
     else:
@@ -121,8 +132,17 @@ def rollout(client: Client, args: argparse.Namespace) -> int:
     if args.rrd and args.jsonl:
         raise SystemExit("bfm rollout: --rrd and --jsonl would run two different simulations: give one of them")
     init = args.init if args.init in ("default", "random", "fall") else {"pose": args.init}
-    task = dict(z=args.z and np.load(args.z), reward=reward_of(args), goal=args.goal, tracking=args.clip,
-                steps=args.steps, seed=args.seed, init=init, score=args.score, weighted=args.weighted)
+    task = dict(
+        z=args.z and np.load(args.z),
+        reward=reward_of(args),
+        goal=args.goal,
+        tracking=args.clip,
+        steps=args.steps,
+        seed=args.seed,
+        init=init,
+        score=args.score,
+        weighted=args.weighted,
+    )
     if args.rrd:
         # The server answers a recording in one piece once simulated: all a bar could show is the wait.
         with ThreadPoolExecutor(1) as pool:

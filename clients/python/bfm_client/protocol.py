@@ -63,8 +63,12 @@ def request_parts(call: Call, wire: str, timeout: float) -> dict[str, Any]:
     binary = use_msgpack(call.body, wire)
     headers = {"Accept": f"{codec.MSGPACK}, {codec.JSON}" if binary else codec.JSON, **call.headers}
     read = timeout if call.read_timeout is None else max(timeout, call.read_timeout)
-    parts: dict[str, Any] = {"method": call.method, "url": call.path, "headers": headers,
-                             "timeout": httpx.Timeout(timeout, read=read)}
+    parts: dict[str, Any] = {
+        "method": call.method,
+        "url": call.path,
+        "headers": headers,
+        "timeout": httpx.Timeout(timeout, read=read),
+    }
     if call.body is not None:
         parts["content"], headers["Content-Type"] = encode_body(call.body, binary)
     return parts

@@ -79,8 +79,13 @@ class Frame:
         )
 
     def to_json(self) -> dict[str, Any]:
-        out = {"type": "frame", "step": self.step, "time": self.time, "qpos": self.qpos.tolist(),
-               "action": self.action.tolist()}
+        out = {
+            "type": "frame",
+            "step": self.step,
+            "time": self.time,
+            "qpos": self.qpos.tolist(),
+            "action": self.action.tolist(),
+        }
         return out if self.reward is None else {**out, "reward": self.reward}
 
 
@@ -100,5 +105,12 @@ class Summary:
         return cls(**_known(cls, {**payload, "total_reward": payload.get("return")}))
 
     def to_json(self) -> dict[str, Any]:
-        return {"type": "summary", "steps": self.steps, "return": self.total_reward, "wall_time_s": self.wall_time_s,
-                "steps_per_s": self.steps_per_s, "status": self.status, "detail": self.detail}
+        return {
+            "type": "summary",
+            "steps": self.steps,
+            "return": self.total_reward,
+            "wall_time_s": self.wall_time_s,
+            "steps_per_s": self.steps_per_s,
+            "status": self.status,
+            "detail": self.detail,
+        }

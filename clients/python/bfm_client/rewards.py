@@ -14,7 +14,9 @@ from typing import Any
 # The library's rewards and the order of their parameters (for positional arguments), as GET /model's
 # `reward_details` lists them; a test checks this table against the server. `R.term` reaches any other name.
 PARAMS: dict[str, tuple[str, ...]] = {
-    "stand": (), "walk": (), "run": (),
+    "stand": (),
+    "walk": (),
+    "run": (),
     "move": ("speed", "angle"),
     "raise_arms": ("left", "right"),
     "crouch": ("head_height", "margin"),

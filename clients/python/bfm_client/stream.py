@@ -91,8 +91,9 @@ class ActStream(_Stream):
     def __enter__(self) -> ActStream:
         for attempt in range(self.retries + 1):
             try:
-                self._ws = sync_connect(self.url, additional_headers=self.headers, open_timeout=self.timeout,
-                                        max_size=MAX_MESSAGE_BYTES)
+                self._ws = sync_connect(
+                    self.url, additional_headers=self.headers, open_timeout=self.timeout, max_size=MAX_MESSAGE_BYTES
+                )
                 return self
             except _FAILURES as error:
                 if not self._retry(error, attempt):
@@ -119,8 +120,9 @@ class AsyncActStream(_Stream):
     async def __aenter__(self) -> AsyncActStream:
         for attempt in range(self.retries + 1):
             try:
-                self._ws = await async_connect(self.url, additional_headers=self.headers, open_timeout=self.timeout,
-                                               max_size=MAX_MESSAGE_BYTES)
+                self._ws = await async_connect(
+                    self.url, additional_headers=self.headers, open_timeout=self.timeout, max_size=MAX_MESSAGE_BYTES
+                )
                 return self
             except _FAILURES as error:
                 if not self._retry(error, attempt):

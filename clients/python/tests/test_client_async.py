@@ -8,7 +8,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from bfm_client import AsyncClient, Client, Frame, R, Summary
 
 

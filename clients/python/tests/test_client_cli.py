@@ -6,11 +6,18 @@ import json
 
 import numpy as np
 import pytest
-
 from bfm_client import cli, commands
 
-COMMANDS = [["serve"], ["info"], ["infer"], ["infer", "reward"], ["infer", "goal"], ["infer", "tracking"],
-            ["rollout"], ["bench"]]
+COMMANDS = [
+    ["serve"],
+    ["info"],
+    ["infer"],
+    ["infer", "reward"],
+    ["infer", "goal"],
+    ["infer", "tracking"],
+    ["rollout"],
+    ["bench"],
+]
 
 
 @pytest.mark.parametrize("command", COMMANDS, ids=" ".join)
@@ -45,10 +52,25 @@ def test_url_and_api_key_come_from_the_environment(monkeypatch):
 
 
 def test_reward_options_build_specs():
-    args = cli.build_parser().parse_args(["infer", "reward", "--reward", "move:speed=2,angle=-90",
-                                          "--reward", "raise_arms:left=high", "--combine", "geometric"])
-    assert commands.reward_of(args).spec() == {"combine": "geometric", "terms": [
-        {"name": "move", "params": {"speed": 2, "angle": -90}}, {"name": "raise_arms", "params": {"left": "high"}}]}
+    args = cli.build_parser().parse_args(
+        [
+            "infer",
+            "reward",
+            "--reward",
+            "move:speed=2,angle=-90",
+            "--reward",
+            "raise_arms:left=high",
+            "--combine",
+            "geometric",
+        ]
+    )
+    assert commands.reward_of(args).spec() == {
+        "combine": "geometric",
+        "terms": [
+            {"name": "move", "params": {"speed": 2, "angle": -90}},
+            {"name": "raise_arms", "params": {"left": "high"}},
+        ],
+    }
     args = cli.build_parser().parse_args(["infer", "reward", "--reward-json", '{"name": "walk"}'])
     assert commands.reward_of(args) == {"name": "walk"}
 
@@ -76,7 +98,18 @@ def test_rollout_runs_one_simulation_and_needs_its_summary(capsys, monkeypatch, 
 
     url = ["--url", "http://127.0.0.1:9"]  # nothing is sent: the rollout itself is replaced below
     with pytest.raises(SystemExit, match="two different simulations"):
-        cli.main(["rollout", "--goal", "t_pose", "--rrd", str(tmp_path / "r.rrd"), "--jsonl", str(tmp_path / "f.jsonl"), *url])
+        cli.main(
+            [
+                "rollout",
+                "--goal",
+                "t_pose",
+                "--rrd",
+                str(tmp_path / "r.rrd"),
+                "--jsonl",
+                str(tmp_path / "f.jsonl"),
+                *url,
+            ]
+        )
     monkeypatch.setattr(Client, "rollout", lambda self, **task: iter([]))  # a stream cut before its summary
     assert cli.main(["rollout", "--goal", "t_pose", "--quiet", *url]) == 1
     assert "ended without a summary" in capsys.readouterr().err

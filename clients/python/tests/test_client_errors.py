@@ -8,7 +8,6 @@ import socket
 import httpx
 import numpy as np
 import pytest
-
 from bfm_client import AsyncClient, BFMError, Client, ConnectionFailed, ServerError, Timeout
 
 
@@ -110,9 +109,8 @@ def test_timeouts():
     def slow(request: httpx.Request) -> httpx.Response:
         raise httpx.ReadTimeout("slow", request=request)
 
-    with Client("http://x", transport=httpx.MockTransport(slow)) as client:
-        with pytest.raises(Timeout):
-            client.ready()
+    with Client("http://x", transport=httpx.MockTransport(slow)) as client, pytest.raises(Timeout):
+        client.ready()
 
 
 def test_a_refused_first_frame_does_not_lose_z(client):

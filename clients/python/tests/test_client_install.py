@@ -23,8 +23,12 @@ HEAVY = {"torch", "mujoco", "dm-control", "bfm-service"}
 
 def _index_reachable(tmp: Path) -> str | None:
     try:
-        probe = subprocess.run([*PIP, "download", "-q", "--no-deps", *QUICK, "-d", str(tmp), "msgpack"],
-                               capture_output=True, text=True, timeout=30)
+        probe = subprocess.run(
+            [*PIP, "download", "-q", "--no-deps", *QUICK, "-d", str(tmp), "msgpack"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
     except subprocess.TimeoutExpired:
         return "pip did not reach a package index within 30 s"
     return None if probe.returncode == 0 else f"pip cannot reach a package index: {probe.stderr.strip()[-300:]}"
@@ -44,29 +48,45 @@ def fresh_venv(tmp_path_factory) -> Path:
     # From a copy: pip builds in the source tree (build/, *.egg-info), and others work in this checkout.
     source = root / "bfm-client"
     shutil.copytree(PACKAGE, source, ignore=shutil.ignore_patterns("tests", "build", "*.egg-info", "__pycache__"))
-    install = subprocess.run([*PIP, "--python", str(python), "install", "-q", *QUICK, str(source)],
-                             capture_output=True, text=True, timeout=300)
+    install = subprocess.run(
+        [*PIP, "--python", str(python), "install", "-q", *QUICK, str(source)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert install.returncode == 0, install.stderr
     return root / "venv"
 
 
 def test_the_install_pulls_no_torch_nor_mujoco(fresh_venv):
-    listed = subprocess.run([*PIP, "--python", str(fresh_venv / "bin" / "python"), "list", "--format=json"],
-                            capture_output=True, text=True, check=True)
+    listed = subprocess.run(
+        [*PIP, "--python", str(fresh_venv / "bin" / "python"), "list", "--format=json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     names = {p["name"].lower().replace("_", "-") for p in json.loads(listed.stdout)}
     assert "bfm-client" in names and {"httpx", "numpy", "msgpack", "websockets"} <= names
     assert not names & HEAVY, names & HEAVY
 
 
 def test_the_fresh_install_imports_talks_to_the_server_and_has_the_cli(fresh_venv, server, tmp_path):
-    code = ("import sys, bfm_client; c = bfm_client.Client(sys.argv[1]); z = c.infer_goal('t_pose').z; heavy = "
-            "('torch', 'mujoco', 'service', 'sim'); print(z.dtype, z.shape, [m for m in sys.modules if m in heavy])")
-    done = subprocess.run([str(fresh_venv / "bin" / "python"), "-c", code, server.url], cwd=tmp_path,
-                          capture_output=True, text=True, env={"PATH": os.environ["PATH"]})
+    code = (
+        "import sys, bfm_client; c = bfm_client.Client(sys.argv[1]); z = c.infer_goal('t_pose').z; heavy = "
+        "('torch', 'mujoco', 'service', 'sim'); print(z.dtype, z.shape, [m for m in sys.modules if m in heavy])"
+    )
+    done = subprocess.run(
+        [str(fresh_venv / "bin" / "python"), "-c", code, server.url],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={"PATH": os.environ["PATH"]},
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "float32 (16,) []"
     serve = subprocess.run([str(fresh_venv / "bin" / "bfm"), "serve"], cwd=tmp_path, capture_output=True, text=True)
     assert serve.returncode == 2 and "server is not installed" in serve.stderr
-    info = subprocess.run([str(fresh_venv / "bin" / "bfm"), "info", "--url", server.url], cwd=tmp_path,
-                          capture_output=True, text=True)
+    info = subprocess.run(
+        [str(fresh_venv / "bin" / "bfm"), "info", "--url", server.url], cwd=tmp_path, capture_output=True, text=True
+    )
     assert info.returncode == 0 and "t_pose" in info.stdout, info.stderr

@@ -20,7 +20,7 @@ BIN = Path(sys.executable).parent
 
 
 def blocks(language: str) -> list[str]:
-    return re.findall(rf"```{language}\n(.*?)```", README.read_text(), flags=re.S)
+    return re.findall(rf"```{language}\n(.*?)```", README.read_text(), flags=re.DOTALL)
 
 
 def bfm_lines() -> list[str]:
@@ -51,8 +51,9 @@ def test_every_bfm_command_runs_as_printed(tiny_checkpoint, tmp_path):
     port = _free_port()
     env = _env(BFM_CHECKPOINT=str(tiny_checkpoint), BFM_PORT=str(port), BFM_URL=f"http://127.0.0.1:{port}")
     serve, *commands = bfm_lines()
-    server = subprocess.Popen(shlex.split(serve.removesuffix("&")), cwd=tmp_path, env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    server = subprocess.Popen(
+        shlex.split(serve.removesuffix("&")), cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     try:
         deadline = time.monotonic() + 60
         while True:
@@ -65,8 +66,9 @@ def test_every_bfm_command_runs_as_printed(tiny_checkpoint, tmp_path):
             assert time.monotonic() < deadline, "bfm serve did not become ready"
             time.sleep(0.2)
         for command in commands:
-            done = subprocess.run(["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True,
-                                  timeout=120)
+            done = subprocess.run(
+                ["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
+            )
             assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
         rrds = sorted(tmp_path.glob("*.rrd"))
         assert [p.name for p in rrds] == ["squat.rrd", "t_pose.rrd", "walk.rrd"]
@@ -80,6 +82,12 @@ def test_every_bfm_command_runs_as_printed(tiny_checkpoint, tmp_path):
 
 @pytest.mark.parametrize("index", range(len(blocks("python"))))
 def test_python_examples_run(server, tmp_path, index):
-    done = subprocess.run([sys.executable, "-c", blocks("python")[index]], cwd=tmp_path, env=_env(BFM_URL=server.url),
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-c", blocks("python")[index]],
+        cwd=tmp_path,
+        env=_env(BFM_URL=server.url),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from bfm_client import Client, Frame, R, Reward
 from bfm_client.rewards import PARAMS, as_spec
 
@@ -12,28 +11,52 @@ CASES = [
     (R.walk(), {"name": "walk"}),
     (R.move(speed=2), {"name": "move", "params": {"speed": 2}}),
     (R.move(2, 90), {"name": "move", "params": {"speed": 2, "angle": 90}}),
-    (R.move(speed=2) * R.raise_arms("high", "high"),
-     {"combine": "product", "terms": [{"name": "move", "params": {"speed": 2}},
-                                      {"name": "raise_arms", "params": {"left": "high", "right": "high"}}]}),
-    (0.5 * R.stand() + R.walk(),
-     {"combine": "sum", "terms": [{"weight": 0.5, "name": "stand"}, {"name": "walk"}]}),
-    (R.stand() + R.walk() + R.run(),
-     {"combine": "sum", "terms": [{"name": "stand"}, {"name": "walk"}, {"name": "run"}]}),
-    (R.stand() * R.still() * R.crouch(head_height=1.0),
-     {"combine": "product", "terms": [{"name": "stand"}, {"name": "still"},
-                                      {"name": "crouch", "params": {"head_height": 1.0}}]}),
-    (R.stand() - 0.25 * R.spin(speed=-3),
-     {"combine": "sum", "terms": [{"name": "stand"}, {"weight": -0.25, "name": "spin", "params": {"speed": -3}}]}),
-    (R.min(R.sit(), 2 * R.lie_down("any")),
-     {"combine": "min", "terms": [{"name": "sit"}, {"weight": 2.0, "name": "lie_down", "params": {"face": "any"}}]}),
-    (R.max(R.jump(), R.head_height(low=1.0, high=1.4)),
-     {"combine": "max", "terms": [{"name": "jump"}, {"name": "head_height", "params": {"low": 1.0, "high": 1.4}}]}),
-    (R.geometric(3 * R.hands_height(), R.stand()),
-     {"combine": "geometric", "terms": [{"weight": 3.0, "name": "hands_height"}, {"name": "stand"}]}),
+    (
+        R.move(speed=2) * R.raise_arms("high", "high"),
+        {
+            "combine": "product",
+            "terms": [
+                {"name": "move", "params": {"speed": 2}},
+                {"name": "raise_arms", "params": {"left": "high", "right": "high"}},
+            ],
+        },
+    ),
+    (0.5 * R.stand() + R.walk(), {"combine": "sum", "terms": [{"weight": 0.5, "name": "stand"}, {"name": "walk"}]}),
+    (
+        R.stand() + R.walk() + R.run(),
+        {"combine": "sum", "terms": [{"name": "stand"}, {"name": "walk"}, {"name": "run"}]},
+    ),
+    (
+        R.stand() * R.still() * R.crouch(head_height=1.0),
+        {
+            "combine": "product",
+            "terms": [{"name": "stand"}, {"name": "still"}, {"name": "crouch", "params": {"head_height": 1.0}}],
+        },
+    ),
+    (
+        R.stand() - 0.25 * R.spin(speed=-3),
+        {"combine": "sum", "terms": [{"name": "stand"}, {"weight": -0.25, "name": "spin", "params": {"speed": -3}}]},
+    ),
+    (
+        R.min(R.sit(), 2 * R.lie_down("any")),
+        {"combine": "min", "terms": [{"name": "sit"}, {"weight": 2.0, "name": "lie_down", "params": {"face": "any"}}]},
+    ),
+    (
+        R.max(R.jump(), R.head_height(low=1.0, high=1.4)),
+        {"combine": "max", "terms": [{"name": "jump"}, {"name": "head_height", "params": {"low": 1.0, "high": 1.4}}]},
+    ),
+    (
+        R.geometric(3 * R.hands_height(), R.stand()),
+        {"combine": "geometric", "terms": [{"weight": 3.0, "name": "hands_height"}, {"name": "stand"}]},
+    ),
     (2 * R.walk(), {"combine": "sum", "terms": [{"weight": 2.0, "name": "walk"}]}),
-    ((R.stand() + R.walk()) * R.still(),
-     {"combine": "product",
-      "terms": [{"combine": "sum", "terms": [{"name": "stand"}, {"name": "walk"}]}, {"name": "still"}]}),
+    (
+        (R.stand() + R.walk()) * R.still(),
+        {
+            "combine": "product",
+            "terms": [{"combine": "sum", "terms": [{"name": "stand"}, {"name": "walk"}]}, {"name": "still"}],
+        },
+    ),
     (R.term("move", speed=np.float32(1.5)), {"name": "move", "params": {"speed": 1.5}}),
 ]
 
@@ -53,8 +76,9 @@ def test_the_server_accepts_every_spec_and_scores_it_as_the_json(server):
             hand = [f.reward for f in client.rollout(z, score=spec, steps=2, seed=0) if isinstance(f, Frame)]
             assert built == hand and len(built) == 2 and all(np.isfinite(built))
         composed = R.move(speed=1) * R.raise_arms("high", "mid") + 0.1 * R.stand()
-        np.testing.assert_array_equal(client.infer_reward(reward=composed).z,
-                                      client.infer_reward(reward=composed.spec()).z)
+        np.testing.assert_array_equal(
+            client.infer_reward(reward=composed).z, client.infer_reward(reward=composed.spec()).z
+        )
 
 
 def test_the_table_mirrors_the_servers_rewards_and_parameter_order(server):

@@ -7,7 +7,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from bfm_client import Client, Frame, ModelInfo, R, Summary, ZResult
 
 RNG = np.random.default_rng(0)

@@ -6,7 +6,6 @@ import json
 
 import httpx
 import numpy as np
-
 from bfm_client import Client, codec
 from bfm_client.calls import act, rollout_item
 from bfm_client.protocol import MSGPACK_MIN_VALUES, StreamDecoder, request_parts
@@ -23,8 +22,12 @@ def test_small_bodies_go_as_json_and_big_ones_as_msgpack():
 
 def test_float32_survives_json_and_msgpack_exactly():
     rng = np.random.default_rng(0)
-    values = np.concatenate([rng.standard_normal(1000) * 10.0 ** rng.integers(-30, 30, 1000),
-                             [np.finfo(np.float32).max, np.finfo(np.float32).tiny, 1e-45, -0.0]]).astype(np.float32)
+    values = np.concatenate(
+        [
+            rng.standard_normal(1000) * 10.0 ** rng.integers(-30, 30, 1000),
+            [np.finfo(np.float32).max, np.finfo(np.float32).tiny, 1e-45, -0.0],
+        ]
+    ).astype(np.float32)
     through_json = np.asarray(json.loads(json.dumps(codec.to_jsonable(values))), dtype=np.float32)
     assert through_json.tobytes() == values.tobytes()
     assert codec.unpackb(codec.packb(values)).tobytes() == values.tobytes()
@@ -51,6 +54,6 @@ def test_stream_decoder_handles_split_chunks_in_both_formats():
     packed = codec.packb(frame) + codec.packb(summary)
     for content, kind in ((jsonl[:-1], codec.JSON), (packed, codec.MSGPACK)):
         decoder = StreamDecoder(kind, rollout_item)
-        items = [item for i in range(0, len(content), 7) for item in decoder.feed(content[i:i + 7])]
+        items = [item for i in range(0, len(content), 7) for item in decoder.feed(content[i : i + 7])]
         items += decoder.feed(b"", final=True)
         assert [type(i).__name__ for i in items] == ["Frame", "Summary"] and items[1].status == "done"

@@ -75,13 +75,13 @@ def _throughput_table(rows: list[dict]) -> list[str]:
         ),
         "|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['clients']} | {_number(r['batched_requests_per_s'])} | {_number(r['unbatched_requests_per_s'])} "
-            f"| {_number(r['batched_p50_ms'])} / {_number(r['batched_p90_ms'])} "
-            f"| {_number(r['unbatched_p50_ms'])} / {_number(r['unbatched_p90_ms'])} "
-            f"| {_number(r['batched_requests_per_pass'])} | {_number(r['unbatched_requests_per_pass'])} |"
-        )
+    lines.extend(
+        f"| {r['clients']} | {_number(r['batched_requests_per_s'])} | {_number(r['unbatched_requests_per_s'])} "
+        f"| {_number(r['batched_p50_ms'])} / {_number(r['batched_p90_ms'])} "
+        f"| {_number(r['unbatched_p50_ms'])} / {_number(r['unbatched_p90_ms'])} "
+        f"| {_number(r['batched_requests_per_pass'])} | {_number(r['unbatched_requests_per_pass'])} |"
+        for r in rows
+    )
     return lines
 
 
@@ -109,7 +109,8 @@ def _preamble(results: dict) -> list[str]:
 
 def markdown(results: dict) -> str:
     sections = results["sections"]
-    lines = _preamble(results) + [
+    lines = [
+        *_preamble(results),
         "## Ratios",
         "",
         "| comparison | ratio | range over rounds | rounds |",

@@ -68,12 +68,9 @@ class FrameChannel:
         """From the worker: the last item, delivered whatever the capacity."""
         self._loop.call_soon_threadsafe(self._queue.put_nowait, item)
 
-    async def get_many(self, timeout: float) -> list[Any]:
-        """Everything available (waiting at most `timeout` for the first); [] on timeout."""
-        try:
-            items = [await asyncio.wait_for(self._queue.get(), timeout)]
-        except TimeoutError:
-            return []
+    async def get_many(self) -> list[Any]:
+        """Everything available, waiting for the first item (a client gone cancels the wait)."""
+        items = [await self._queue.get()]
         while not self._queue.empty():
             items.append(self._queue.get_nowait())
         for _ in items:

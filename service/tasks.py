@@ -83,10 +83,10 @@ def goal(state: ServiceState, request: GoalRequest) -> InferredZ:
         obs = backend.observation_from_state(qpos, qvel)
     elif request.qpos is not None:
         qpos = check_rows(check_width(request.qpos, backend.nq, "goal.qpos"), state.settings.max_batch, "goal.qpos")
-        qvel = np.zeros(qpos.shape[:-1] + (backend.nv,)) if request.qvel is None else request.qvel
+        qvel = np.zeros((*qpos.shape[:-1], backend.nv)) if request.qvel is None else request.qvel
         check_width(qvel, backend.nv, "goal.qvel")
         if qvel.shape[:-1] != qpos.shape[:-1]:
-            raise bad_input(f"goal.qvel: expected shape {list(qpos.shape[:-1]) + [backend.nv]}, got {list(qvel.shape)}")
+            raise bad_input(f"goal.qvel: expected shape {[*qpos.shape[:-1], backend.nv]}, got {list(qvel.shape)}")
         obs = backend.observations_from_states(np.atleast_2d(qpos), np.atleast_2d(qvel))
         obs = obs[0] if qpos.ndim == 1 else obs
     else:

@@ -102,8 +102,8 @@ def load_suite_model(actuation: Literal["torque", "pd"] = "torque") -> mujoco.Mj
 
 def _inline_includes(text: str, assets: dict[str, str]) -> str:
     """The suite XML with its `<include file=...>` elements replaced by the files' contents."""
-    for name, body in assets.items():
-        body = re.sub(r"<!--.*?-->", "", body, flags=re.DOTALL)
+    for name, included in assets.items():
+        body = re.sub(r"<!--.*?-->", "", included, flags=re.DOTALL)
         body = re.sub(r"^\s*<mujoco[^>]*>|</mujoco>\s*$", "", body.strip())
         text = text.replace(f'<include file="{name}"/>', body)
     return text
@@ -169,7 +169,7 @@ class DMCHumanoid:
         self.obs_dim = 67
         self.action_dim = m.nu
         self.control_dt = CONTROL_DT
-        self.n_substeps = int(round(CONTROL_DT / m.opt.timestep))
+        self.n_substeps = round(CONTROL_DT / m.opt.timestep)
         self.body_names = [m.body(i).name for i in range(1, m.nbody)]  # without the world body
         self.joint_names = [m.joint(i).name for i in range(1, m.njnt)]  # hinges, in qpos order
         self.actuator_names = [m.actuator(i).name for i in range(m.nu)]  # action order

@@ -113,4 +113,4 @@ class HumEnvBackend:
             mujoco.mj_forward(self.model, d)
 
     def observations_from_states(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        return np.stack([self.observation_from_state(p, v) for p, v in zip(qpos, qvel)])
+        return np.stack([self.observation_from_state(p, v) for p, v in zip(qpos, qvel, strict=True)])

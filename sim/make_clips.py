@@ -54,7 +54,7 @@ def make_clip_qpos(keyframes: list[tuple[float, dict[str, float]]], yaw_end: flo
         u = u * u * (3 - 2 * u)
         angles = values[k] + u * (values[k + 1] - values[k])
         yaw = yaw_end * t / times[-1]
-        qpos = pose_qpos(PoseDef(dict(zip(joints, angles)), doc=""))
+        qpos = pose_qpos(PoseDef(dict(zip(joints, angles, strict=True)), doc=""))
         half = np.deg2rad(yaw) / 2
         qpos[3:7] = [np.cos(half), 0, 0, np.sin(half)]  # every keyframe here is upright: the root only yaws
         frames.append(qpos)

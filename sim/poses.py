@@ -132,11 +132,11 @@ def validate_pose(qpos: np.ndarray) -> list[str]:
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
     mujoco.mj_forward(m, d)
-    for c in d.contact[: d.ncon]:
-        if -c.dist > MAX_PENETRATION:
-            problems.append(
-                f"geoms {m.geom(c.geom1).name} and {m.geom(c.geom2).name} penetrate by {-c.dist * 100:.1f} cm"
-            )
+    problems.extend(
+        f"geoms {m.geom(c.geom1).name} and {m.geom(c.geom2).name} penetrate by {-c.dist * 100:.1f} cm"
+        for c in d.contact[: d.ncon]
+        if -c.dist > MAX_PENETRATION
+    )
     lowest = lowest_point(m, d)
     if not -MAX_PENETRATION <= lowest <= GROUND_TOLERANCE:
         problems.append(f"lowest geom at {lowest * 100:.1f} cm, not on the floor")

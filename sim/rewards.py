@@ -355,7 +355,7 @@ def parse_reward(spec: dict[str, Any]) -> Reward:
 
 def _parse(spec: Any, where: str) -> Reward:
     if not isinstance(spec, dict):
-        raise ValueError(
+        raise ValueError(  # noqa: TRY004 (parse_reward's contract: every bad spec is a ValueError, a 422 in the service)
             f"{where}: a reward spec must be a dict with 'name' (and 'params') or 'combine' and 'terms', got {spec!r}"
         )
     if "combine" in spec or "terms" in spec:
@@ -371,14 +371,14 @@ def _parse(spec: Any, where: str) -> Reward:
         parsed = []
         for i, term in enumerate(terms):
             if not isinstance(term, dict):
-                raise ValueError(f"{where}.terms[{i}]: must be a dict, got {term!r}")
-            term = dict(term)
-            weight = term.pop("weight", 1.0)
+                raise ValueError(f"{where}.terms[{i}]: must be a dict, got {term!r}")  # noqa: TRY004 (parse_reward's contract: every bad spec is a ValueError, a 422 in the service)
+            term_spec = dict(term)
+            weight = term_spec.pop("weight", 1.0)
             if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight):
                 raise ValueError(f"{where}.terms[{i}]: weight must be a finite number, got {weight!r}")
             if combine != "sum" and weight <= 0:
                 raise ValueError(f"{where}.terms[{i}]: {combine} needs weights > 0, got {weight}")
-            reward = _parse(term, f"{where}.terms[{i}]")
+            reward = _parse(term_spec, f"{where}.terms[{i}]")
             if combine in ("product", "geometric") and reward.range[0] < 0:
                 raise ValueError(
                     f"{where}.terms[{i}]: {combine} needs non-negative terms; this one ranges {reward.range}"
@@ -398,7 +398,7 @@ def _parse_params(name: str, params: Any, where: str) -> Any:
     cls = _LIBRARY[name].params
     defaults = dataclasses.asdict(cls())
     if not isinstance(params, dict):
-        raise ValueError(f"{where}: params of {name!r} must be a dict; allowed params: {defaults}")
+        raise ValueError(f"{where}: params of {name!r} must be a dict; allowed params: {defaults}")  # noqa: TRY004 (parse_reward's contract: every bad spec is a ValueError, a 422 in the service)
     unknown = sorted(set(params) - set(defaults))
     if unknown:
         raise ValueError(f"{where}: unknown params {unknown} for {name!r}; allowed params (defaults): {defaults}")
@@ -407,17 +407,18 @@ def _parse_params(name: str, params: Any, where: str) -> Any:
         if key in _CHOICES:
             if value not in _CHOICES[key]:
                 raise ValueError(f"{where}: {name}.{key} must be one of {list(_CHOICES[key])}, got {value!r}")
+            values[key] = value
         elif value is None and defaults[key] is None:
-            pass
+            values[key] = None
         else:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"{where}: {name}.{key} must be a finite number, got {value!r}")
-            value = float(value)
-            if key in _POSITIVE and value <= 0:
-                raise ValueError(f"{where}: {name}.{key} must be > 0, got {value}")
-            if key in _NONNEGATIVE and name != "spin" and value < 0:
-                raise ValueError(f"{where}: {name}.{key} must be >= 0, got {value}")
-        values[key] = value
+            number = float(value)
+            if key in _POSITIVE and number <= 0:
+                raise ValueError(f"{where}: {name}.{key} must be > 0, got {number}")
+            if key in _NONNEGATIVE and name != "spin" and number < 0:
+                raise ValueError(f"{where}: {name}.{key} must be >= 0, got {number}")
+            values[key] = number
     merged = {**defaults, **values}
     if "high" in merged and merged["high"] is not None and merged["high"] < merged["low"]:
         raise ValueError(f"{where}: {name}.high must be >= low, got low={merged['low']}, high={merged['high']}")

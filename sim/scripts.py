@@ -118,7 +118,7 @@ def play_motion_script(env, name: str, seed: int = 0, noise: float = 0.02, durat
     if name not in SCRIPTS:
         raise ValueError(f"unknown motion script {name!r}; known scripts: {motion_script_names()}")
     length = SCRIPTS[name][-1][0] * stretch if duration is None else float(duration)
-    steps = max(int(round(length / env.control_dt)), 1)
+    steps = max(round(length / env.control_dt), 1)
     targets = script_targets(env, name, (np.arange(steps) + 1) * env.control_dt, stretch)
     actions = env.targets_to_action(targets)
     actions = np.clip(actions + noise * rng.standard_normal(actions.shape), -1, 1).astype(np.float32)

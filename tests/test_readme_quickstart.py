@@ -49,12 +49,12 @@ def test_quick_start_runs_as_printed(tmp_path):
                 pass
             assert time.monotonic() < deadline, "the server did not become ready"
             time.sleep(0.3)
-        for command in commands[1:]:
-            command = command.replace("localhost:8000", f"127.0.0.1:{port}").replace(".venv/bin/", "")
+        for documented in commands[1:]:
+            command = documented.replace("localhost:8000", f"127.0.0.1:{port}").replace(".venv/bin/", "")
             if command.startswith("rerun "):  # the viewer needs a display: check the file it would open instead
                 command = f"{sys.executable} -m rerun rrd verify {command.split()[1]}"
             done = subprocess.run(
-                ["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+                ["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, check=False
             )
             assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
         assert (tmp_path / "stand.rrd").stat().st_size > 0 and (tmp_path / "t_pose.rrd").stat().st_size > 0

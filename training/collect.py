@@ -47,7 +47,7 @@ class Collector:
         )
 
     def _reset(self, i: int) -> None:
-        names, weights = zip(*self.cfg.init_mix.items())
+        names, weights = zip(*self.cfg.init_mix.items(), strict=True)
         init = self.rng.choice(names, p=np.asarray(weights) / sum(weights))
         self.obs[i] = self.envs[i].reset(seed=int(self.rng.integers(2**31)), init=str(init))
         # By the kind of start, not the head's height at reset: a `random` start is dropped from 1.5 m.

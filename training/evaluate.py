@@ -21,6 +21,7 @@ import argparse
 import copy
 import dataclasses
 import functools
+import itertools
 import json
 import time
 from collections import defaultdict
@@ -63,16 +64,16 @@ class EvalConfig:
     @classmethod
     def quick(cls, **overrides: Any) -> EvalConfig:
         """A cut-down protocol for periodic logging during training (tens of seconds on 2 cores)."""
-        base = dict(
-            episodes=2,
-            episode_length=100,
-            seeds=(0,),
-            random_z=8,
-            goal_states=4,
-            tracking_trajectories=2,
-            tracking_length=60,
-            tracking_random_z=2,
-        )
+        base = {
+            "episodes": 2,
+            "episode_length": 100,
+            "seeds": (0,),
+            "random_z": 8,
+            "goal_states": 4,
+            "tracking_trajectories": 2,
+            "tracking_length": 60,
+            "tracking_random_z": 2,
+        }
         return cls(**{**base, **overrides})
 
 
@@ -119,7 +120,7 @@ class Engine:
         ]
         flat = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
         bounds = np.cumsum([0] + [len(group.qpos) for group in groups])
-        return [Trace(**{name: v[a:b] for name, v in flat.items()}) for a, b in zip(bounds[:-1], bounds[1:])]
+        return [Trace(**{name: v[a:b] for name, v in flat.items()}) for a, b in itertools.pairwise(bounds)]
 
     def _run_chunk(self, groups: list[Group], chunk: list[tuple[int, int]], steps: int, rewards) -> dict:
         n, env = len(chunk), self.env
@@ -133,7 +134,9 @@ class Engine:
                 z[k] = groups[g].z[i]
             elif groups[g].actions is not None:
                 actions[k] = groups[g].actions[i]
-        obs = np.stack([e.reset(init=(groups[g].qpos[i], groups[g].qvel[i])) for e, (g, i) in zip(envs, chunk)])
+        obs = np.stack(
+            [e.reset(init=(groups[g].qpos[i], groups[g].qvel[i])) for e, (g, i) in zip(envs, chunk, strict=True)]
+        )
         feats = [e.features() for e in envs]
         alive = np.ones(n, bool)
         qpos = np.zeros((n, steps + 1, env.nq), np.float32)
@@ -159,7 +162,7 @@ class Engine:
             qpos[:, t + 1], qvel[:, t + 1], head[:, t] = joined.qpos, joined.qvel, joined.head_height
             for j, r in enumerate(rewards):
                 reward[:, t, j] = np.where(alive, r(joined), 0.0)
-        return dict(qpos=qpos, qvel=qvel, reward=reward, head=head, failed=~alive)
+        return {"qpos": qpos, "qvel": qvel, "reward": reward, "head": head, "failed": ~alive}
 
 
 @functools.cache
@@ -219,8 +222,8 @@ def tracking_errors(qpos: np.ndarray, ref: np.ndarray) -> dict[str, np.ndarray]:
 def reward_library(config: EvalConfig) -> dict[str, sim.Reward]:
     specs = config.rewards or sim.reward_names()
     out = {}
-    for spec in specs:
-        spec = {"name": spec} if isinstance(spec, str) else spec
+    for given in specs:
+        spec = {"name": given} if isinstance(given, str) else given
         label = spec["name"] if set(spec) <= {"name"} else json.dumps(spec, sort_keys=True)
         out[label] = sim.parse_reward(spec)
     return out
@@ -291,7 +294,7 @@ def buffer_inputs(bfm: model.BFM, env, buffer: dict | None, rewards: dict[str, s
     latents = {
         label: {
             variant: bfm.infer_reward_from_embeddings(embeddings, r(feats), weighted=weighted).numpy()
-            for variant, weighted in zip(ZERO_SHOT, (False, True))
+            for variant, weighted in zip(ZERO_SHOT, (False, True), strict=True)
         }
         for label, r in rewards.items()
     }
@@ -358,7 +361,7 @@ def evaluate_start_set(
     for name, goal in goals.items():  # z = B of the goal at rest
         z = bfm.infer_goal(env.observation_from_state(goal, np.zeros(env.nv))).numpy()[0]
         groups[f"goal/{name}"] = Group(qpos, qvel, z=np.broadcast_to(z, (e, bfm.z_dim)))
-    traces = dict(zip(groups, engine.run(list(groups.values()), steps, list(rewards.values()))))
+    traces = dict(zip(groups, engine.run(list(groups.values()), steps, list(rewards.values())), strict=True))
 
     s = len(config.seeds)
     rz = traces[RANDOM_Z]
@@ -372,7 +375,10 @@ def evaluate_start_set(
         out["reward"][label] = method_stats(direct, rz_returns[..., j], higher_is_better=True)
     if "stand" in rewards:
         j = list(rewards).index("stand")
-        upright = lambda t: (t.head > UPRIGHT_HEAD_HEIGHT).mean(1)
+
+        def upright(t):
+            return (t.head > UPRIGHT_HEAD_HEIGHT).mean(1)
+
         direct = {v: upright(traces[f"{v}/stand"]) for v in ZERO_SHOT if f"{v}/stand" in traces}
         direct.update({name: upright(t) for name, t in baseline.items()})
         rz_up = upright(rz).reshape(s, k, config.episodes)
@@ -553,7 +559,7 @@ def _table(rows: dict[str, dict[str, dict]], digits: int) -> list[str]:
     lines = ["| | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
     for label, r in rows.items():
         lines.append(f"| {label} | " + " | ".join(_cell(r[m], digits) if m in r else "" for m in methods) + " |")
-    return lines + [""]
+    return [*lines, ""]
 
 
 def _pooled(cells: list[dict[str, dict]]) -> dict[str, dict]:
@@ -575,13 +581,15 @@ def markdown(results: dict[str, Any]) -> str:
     lines = [
         f"# Evaluation of `{results['checkpoint']}`",
         "",
-        f"Backend `{json.dumps(p['backend'])}`, {1 / dt:.0f} Hz. Every cell: mean ± std over "
-        f"{p['episodes_per_cell']} episodes ({p['episodes']} per seed, seeds {list(p['seeds'])}), the same start "
-        f"states for every method; episodes of {steps} steps ({steps * dt:.1f} s). Start sets: **standing** (default "
-        f"stand, joint noise {p['qpos_noise']} rad, velocity noise {p['qvel_noise']}) and **fallen** (the suite's "
-        f"random reset: joints uniform in range, random orientation, dropped from 1.5 m). Baselines: uniform random "
-        f"actions, zero action, pi_z with {p['random_z']} random z per seed (mean over z; and the best z picked after "
-        f"the fact, an oracle). Evaluation took {results['seconds']:.0f} s.",
+        (
+            f"Backend `{json.dumps(p['backend'])}`, {1 / dt:.0f} Hz. Every cell: mean ± std over "
+            f"{p['episodes_per_cell']} episodes ({p['episodes']} per seed, seeds {list(p['seeds'])}), the same "
+            f"start states for every method; episodes of {steps} steps ({steps * dt:.1f} s). Start sets: "
+            f"**standing** (default stand, joint noise {p['qpos_noise']} rad, velocity noise {p['qvel_noise']}) and "
+            f"**fallen** (the suite's random reset: joints uniform in range, random orientation, dropped from 1.5 m). "
+            f"Baselines: uniform random actions, zero action, pi_z with {p['random_z']} random z per seed (mean over "
+            f"z; and the best z picked after the fact, an oracle). Evaluation took {results['seconds']:.0f} s."
+        ),
         "",
     ]
     if not p["has_buffer"]:
@@ -613,8 +621,10 @@ def markdown(results: dict[str, Any]) -> str:
             lines += [f"## Goal reaching, {name} starts: {title}", ""]
             if metric == "joint_end":
                 lines += [
-                    "Joint angles (qpos[7:]) ignore the root's orientation: the root-height table tells "
-                    "lying from standing. Best-over-episode values are minima over the steps.",
+                    (
+                        "Joint angles (qpos[7:]) ignore the root's orientation: the root-height table tells "
+                        "lying from standing. Best-over-episode values are minima over the steps."
+                    ),
                     "",
                 ]
             lines += _table(_pool_rows(rows, "buffer_", "buffer states ({n}, pooled)"), 3)
@@ -641,14 +651,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch-size", type=int, help="environments stepped together")
     parser.add_argument("--no-write", action="store_true", help="print the tables, write nothing")
     args = parser.parse_args(argv)
-    given = dict(
-        episodes=args.episodes,
-        episode_length=args.episode_length,
-        random_z=args.random_z,
-        seeds=tuple(args.seeds) if args.seeds else None,
-        batch_size=args.batch_size,
-        rewards=tuple(args.rewards) if args.rewards else None,
-    )
+    given = {
+        "episodes": args.episodes,
+        "episode_length": args.episode_length,
+        "random_z": args.random_z,
+        "seeds": tuple(args.seeds) if args.seeds else None,
+        "batch_size": args.batch_size,
+        "rewards": tuple(args.rewards) if args.rewards else None,
+    }
     overrides = {k: v for k, v in given.items() if v is not None}
     overrides["write"] = not args.no_write
     config = EvalConfig.quick(**overrides) if args.quick else EvalConfig(**overrides)

@@ -57,7 +57,10 @@ class MotionSet:
             mask.append(ends < t)
             window.append(offset + np.minimum(ends, t - 1))
             offset += t
-        cat = lambda parts, dtype=torch.float32: torch.as_tensor(np.concatenate(parts), dtype=dtype)
+
+        def cat(parts, dtype=torch.float32):
+            return torch.as_tensor(np.concatenate(parts), dtype=dtype)
+
         return cls(cat(obs), cat(action), cat(next_obs), cat(window, torch.long), cat(mask))
 
     def __len__(self) -> int:
@@ -210,7 +213,7 @@ class FBAgent:
             (self.networks._forward_map, self.target_forward),
             (self.networks._backward_map, self.target_backward),
         ):
-            for p, tp in zip(net.parameters(), target.parameters()):
+            for p, tp in zip(net.parameters(), target.parameters(), strict=True):
                 tp.lerp_(p, tau)
 
     # -- acting and export ----------------------------------------------------------------------------------------
@@ -246,7 +249,7 @@ class FBAgent:
         self.fb_optimizer.load_state_dict(state["fb_optimizer"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
         # The configured rates win over the snapshot's, so that a resumed (or forked) run can change them.
-        for group, lr in zip(self.fb_optimizer.param_groups, (self.cfg.lr_f, self.cfg.lr_b)):
+        for group, lr in zip(self.fb_optimizer.param_groups, (self.cfg.lr_f, self.cfg.lr_b), strict=True):
             group["lr"] = lr
         for group in self.actor_optimizer.param_groups:
             group["lr"] = self.cfg.lr_actor

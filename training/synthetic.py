@@ -45,7 +45,7 @@ def random_action_buffer(backend, n: int, seed: int = 0) -> dict[str, np.ndarray
             backend.reset(init="random")
             backend.step(action)
         qpos, qvel = backend.get_state()
-        for key, value in zip(rows, (qpos, qvel, backend.ctrl, action)):
+        for key, value in zip(rows, (qpos, qvel, backend.ctrl, action), strict=True):
             rows[key].append(value)
         if t % 50 == 49:
             backend.reset(init="random")

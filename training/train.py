@@ -287,7 +287,7 @@ def plot_log(log_file: Path, png: Path) -> None:
     keys = ["fb_loss", "ortho_loss", "q_loss", "actor_q", "actor_bc", "fall_fraction", "recent_torso_height"]
     fig, grid = plt.subplots(2, (len(keys) + 2) // 2, figsize=(3.6 * ((len(keys) + 2) // 2), 6))
     axes = grid.flatten()
-    for ax, key in zip(axes, keys):
+    for ax, key in zip(axes, keys, strict=False):  # the grid may have a spare axis
         ax.plot([r["updates"] for r in losses], [r.get(key, np.nan) for r in losses])
         ax.set_title(key)
         ax.set_xlabel("updates")

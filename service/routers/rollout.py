@@ -106,7 +106,7 @@ def _finish(state: ServiceState, summary: dict) -> dict:
 
 
 def _failed(error: Exception) -> dict:
-    log.exception("rollout failed", exc_info=error)
+    log.error("rollout failed", exc_info=error)
     return {
         "type": "summary",
         "steps": 0,
@@ -141,11 +141,10 @@ def _streamed(request: Request, state: ServiceState, plan: RolloutPlan) -> Strea
 
     async def body():
         while True:
-            items = await channel.get_many(timeout=1.0)
-            if items:
-                yield b"".join(data for data, _ in items)
-                if items[-1][1]:
-                    return
+            items = await channel.get_many()
+            yield b"".join(data for data, _ in items)
+            if items[-1][1]:
+                return
 
     return _CancellingStream(channel.cancelled, body(), media_type=codec.MSGPACK if msgpack else JSONL)
 

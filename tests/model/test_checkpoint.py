@@ -1,6 +1,7 @@
 """Checkpoint folders: exact round trips and one clear error for each way a folder can be broken."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -66,7 +67,7 @@ def test_truncated_weights_are_reported(saved):
     _, folder = saved
     file = folder / model.checkpoint.WEIGHTS_FILE
     file.write_bytes(file.read_bytes()[:-100])
-    with pytest.raises(model.CheckpointError, match="model.safetensors: not a readable safetensors file"):
+    with pytest.raises(model.CheckpointError, match=re.escape("model.safetensors: not a readable safetensors file")):
         model.load(folder)
 
 
@@ -84,7 +85,7 @@ def test_missing_folder_and_bad_json(tmp_path):
     with pytest.raises(model.CheckpointError, match="not a checkpoint folder"):
         model.load(tmp_path / "nowhere")
     (tmp_path / "config.json").write_text("{not json")
-    with pytest.raises(model.CheckpointError, match="config.json: cannot read JSON"):
+    with pytest.raises(model.CheckpointError, match=re.escape("config.json: cannot read JSON")):
         model.load(tmp_path)
 
 
@@ -97,5 +98,5 @@ def test_inference_buffer_round_trip(tmp_path):
     model.save_inference_buffer(tmp_path, arrays)
     loaded = model.load_inference_buffer(tmp_path)
     assert loaded.keys() == arrays.keys()
-    for key in arrays:
-        assert loaded[key].dtype == arrays[key].dtype and np.array_equal(loaded[key], arrays[key])
+    for key, array in arrays.items():
+        assert loaded[key].dtype == array.dtype and np.array_equal(loaded[key], array)

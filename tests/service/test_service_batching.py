@@ -56,7 +56,7 @@ def test_batcher_splits_rows_in_process(bfm):
                 for n in (1, 2, 3, 4)
             ]
             results = await asyncio.gather(*(batcher.act(o, z, True) for o, z in inputs))
-            for (o, z), action in zip(inputs, results):
+            for (o, z), action in zip(inputs, results, strict=True):
                 np.testing.assert_allclose(action, bfm.act(o, z).numpy(), atol=1e-6)
             return results
         finally:

@@ -165,13 +165,12 @@ def test_without_an_inference_buffer_reward_by_name_is_a_clear_4xx(tiny_checkpoi
     folder = tmp_path / "no_buffer"
     shutil.copytree(tiny_checkpoint, folder)
     (folder / "inference_buffer.safetensors").unlink()
-    with serve_in_thread(Settings(checkpoint=folder, port=0)) as server:
-        with httpx.Client(base_url=server.url) as client:
-            answer = client.post("/infer/reward", json={"reward": "walk"})
-            assert answer.status_code == 422 and "no inference buffer" in answer.json()["detail"]
-            assert client.get("/model").json()["inference_buffer_size"] == 0
-            samples = {"samples": {"next_obs": [OBS, OBS], "reward": [0.0, 1.0]}}
-            assert client.post("/infer/reward", json=samples).status_code == 200
+    with serve_in_thread(Settings(checkpoint=folder, port=0)) as server, httpx.Client(base_url=server.url) as client:
+        answer = client.post("/infer/reward", json={"reward": "walk"})
+        assert answer.status_code == 422 and "no inference buffer" in answer.json()["detail"]
+        assert client.get("/model").json()["inference_buffer_size"] == 0
+        samples = {"samples": {"next_obs": [OBS, OBS], "reward": [0.0, 1.0]}}
+        assert client.post("/infer/reward", json=samples).status_code == 200
 
 
 def test_a_bug_is_a_json_500_without_traceback_and_the_connection_survives(client, monkeypatch):

@@ -105,12 +105,14 @@ def test_rrd_rollout_passes_rerun_verify(client, tmp_path):
 
 def test_disconnect_mid_stream_cancels_the_rollout(server, client):
     cancelled_before = server.metric("bfm_rollouts_total", client, '{status="cancelled"}')
-    with httpx.Client(base_url=server.url, timeout=30) as other:
-        with other.stream("POST", "/rollout", json={"z": Z, "steps": 300}) as answer:
-            lines = answer.iter_lines()  # kept: dropping the iterator would close the connection early
-            assert json.loads(next(lines))["type"] == "frame"
-            time.sleep(0.1)
-            assert server.metric("bfm_rollouts_in_flight", client) == 1
+    with (
+        httpx.Client(base_url=server.url, timeout=30) as other,
+        other.stream("POST", "/rollout", json={"z": Z, "steps": 300}) as answer,
+    ):
+        lines = answer.iter_lines()  # kept: dropping the iterator would close the connection early
+        assert json.loads(next(lines))["type"] == "frame"
+        time.sleep(0.1)
+        assert server.metric("bfm_rollouts_in_flight", client) == 1
     started = time.monotonic()
     while server.metric("bfm_rollouts_in_flight", client) > 0:
         assert time.monotonic() - started < 1.0, "the rollout did not stop within a second"
@@ -119,15 +121,17 @@ def test_disconnect_mid_stream_cancels_the_rollout(server, client):
 
 
 def test_full_pool_answers_503_with_retry_after(strict_server, strict_client):
-    with httpx.Client(base_url=strict_server.url, timeout=30, headers=strict_client.headers) as other:
-        with other.stream("POST", "/rollout", json={"z": Z, "steps": 5000}) as answer:
-            lines = answer.iter_lines()
-            next(lines)
-            started = time.monotonic()
-            busy = strict_client.post("/rollout", json={"z": Z, "steps": 5})
-            assert time.monotonic() - started < 1.0
-            assert busy.status_code == 503 and busy.headers["retry-after"] == "2"
-            assert "busy" in busy.json()["detail"]
+    with (
+        httpx.Client(base_url=strict_server.url, timeout=30, headers=strict_client.headers) as other,
+        other.stream("POST", "/rollout", json={"z": Z, "steps": 5000}) as answer,
+    ):
+        lines = answer.iter_lines()
+        next(lines)
+        started = time.monotonic()
+        busy = strict_client.post("/rollout", json={"z": Z, "steps": 5})
+        assert time.monotonic() - started < 1.0
+        assert busy.status_code == 503 and busy.headers["retry-after"] == "2"
+        assert "busy" in busy.json()["detail"]
     deadline = time.monotonic() + 2
     while strict_client.post("/rollout", json={"z": Z, "steps": 2}).status_code == 503:
         assert time.monotonic() < deadline
@@ -135,9 +139,11 @@ def test_full_pool_answers_503_with_retry_after(strict_server, strict_client):
 
 
 def test_disconnect_while_recording_cancels_too(strict_server, strict_client):
-    with httpx.Client(base_url=strict_server.url, headers=strict_client.headers, timeout=0.5) as impatient:
-        with pytest.raises(httpx.ReadTimeout):
-            impatient.post("/rollout", json={"z": Z, "steps": 5000, "format": "rrd"})
+    with (
+        httpx.Client(base_url=strict_server.url, headers=strict_client.headers, timeout=0.5) as impatient,
+        pytest.raises(httpx.ReadTimeout),
+    ):
+        impatient.post("/rollout", json={"z": Z, "steps": 5000, "format": "rrd"})
     deadline = time.monotonic() + 1.5
     while strict_server.metric("bfm_rollouts_in_flight", strict_client) > 0:
         assert time.monotonic() < deadline, "the recording rollout did not stop after the client left"
@@ -165,7 +171,10 @@ def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
     pool = server.app.state.service.rollouts
     with socket.create_connection(("127.0.0.1", server.settings.port)) as sock:
         body = json.dumps({"z": Z, "steps": 100_000}).encode()
-        head = f"POST /rollout HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n"
+        head = (
+            "POST /rollout HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {len(body)}\r\n\r\n"
+        )
         sock.sendall(head.encode() + body)
         time.sleep(0.5)  # never read: the worker fills the channel and waits on it
         assert pool.in_flight == 1

@@ -8,7 +8,7 @@ def random_states(env, n: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     m = env.model
     qpos = np.tile(m.qpos0, (n, 1))
-    qpos[:, :3] = rng.normal(0, 1, (n, 3)) + [0, 0, 1.0]
+    qpos[:, :3] = rng.normal(0, 1, (n, 3)) + np.array([0, 0, 1.0])
     quat = rng.normal(size=(n, 4))
     qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
     lo, hi = m.jnt_range[1:, 0], m.jnt_range[1:, 1]

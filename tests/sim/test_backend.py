@@ -18,7 +18,7 @@ def test_registry_round_trips_spec(pd_env):
 
 
 def test_registry_rejects_unknown_ids_and_params():
-    with pytest.raises(ValueError, match="known ids.*dmc_humanoid"):
+    with pytest.raises(ValueError, match=r"known ids.*dmc_humanoid"):
         sim.make_backend({"id": "nope"})
     with pytest.raises(ValueError, match="allowed"):
         sim.make_backend({"id": "dmc_humanoid", "gain": 3})
@@ -158,6 +158,6 @@ def test_set_state_normalises_the_root_quaternion(pd_env):
 def test_fall_start_moves_the_body_the_way_it_leans(pd_env):
     for seed in range(5):
         pd_env.reset(seed=seed, init="fall")
-        qpos, qvel = pd_env.get_state()
+        _qpos, qvel = pd_env.get_state()
         torso_up = pd_env.features().torso_xmat[0].reshape(3, 3)[:, 2]  # the torso's z axis in the world
         assert np.dot(torso_up[:2], qvel[:2]) > 0

@@ -26,7 +26,7 @@ def test_shipped_clips_match_their_script():
 def test_resample_to_control_rate(pd_env):
     clip = sim.load_clip("turn_in_place")
     fast = clip.resample(1 / pd_env.control_dt)
-    assert fast.fps == 40 and len(fast) == int(round(clip.duration * 40)) + 1
+    assert fast.fps == 40 and len(fast) == round(clip.duration * 40) + 1
     np.testing.assert_allclose(fast.qpos[0], clip.qpos[0], atol=1e-12)
     np.testing.assert_allclose(fast.qpos[-1], clip.qpos[-1], atol=1e-6)
     # Turning 180 degrees in 3 s: yaw rate pi / 3 about the vertical, up to the smooth ends.
@@ -62,13 +62,13 @@ def _write(path, **arrays):
 def test_bad_clip_files_are_rejected(tmp_path):
     good = sim.load_clip("squat").qpos
     cases = {
-        "wrong_nq": (dict(qpos=good[:, :20], fps=30.0), "shape \\(T, 28\\)"),
-        "nan": (dict(qpos=np.where(np.arange(28) == 9, np.nan, good), fps=30.0), "NaN"),
-        "zero_fps": (dict(qpos=good, fps=0.0), "fps must be"),
-        "negative_fps": (dict(qpos=good, fps=-30.0), "fps must be"),
-        "no_fps": (dict(qpos=good), "missing \\['fps'\\]"),
-        "bad_qvel": (dict(qpos=good, fps=30.0, qvel=np.zeros((3, 27))), "qvel must have shape"),
-        "one_frame": (dict(qpos=good[:1], fps=30.0), "at least 2"),
+        "wrong_nq": ({"qpos": good[:, :20], "fps": 30.0}, "shape \\(T, 28\\)"),
+        "nan": ({"qpos": np.where(np.arange(28) == 9, np.nan, good), "fps": 30.0}, "NaN"),
+        "zero_fps": ({"qpos": good, "fps": 0.0}, "fps must be"),
+        "negative_fps": ({"qpos": good, "fps": -30.0}, "fps must be"),
+        "no_fps": ({"qpos": good}, "missing \\['fps'\\]"),
+        "bad_qvel": ({"qpos": good, "fps": 30.0, "qvel": np.zeros((3, 27))}, "qvel must have shape"),
+        "one_frame": ({"qpos": good[:1], "fps": 30.0}, "at least 2"),
     }
     for name, (arrays, message) in cases.items():
         path = _write(tmp_path / f"{name}.npz", **arrays)

@@ -66,7 +66,7 @@ def test_poses_score_on_their_rewards(torque_env):
 
 
 def test_unknown_pose_and_invalid_states():
-    with pytest.raises(KeyError, match="known poses.*standing"):
+    with pytest.raises(KeyError, match=r"known poses.*standing"):
         sim.get_pose("handstand")
     qpos, _ = sim.get_pose("standing")
     sunk = qpos.copy()

@@ -94,7 +94,10 @@ def test_compositions_follow_their_formulas(feats):
         {"weight": 0.3, "name": "stand"},
         {"weight": 0.7, "name": "raise_arms", "params": {"left": "low", "right": "mid"}},
     ]
-    get = lambda combine: sim.parse_reward({"combine": combine, "terms": terms})(feats)
+
+    def get(combine):
+        return sim.parse_reward({"combine": combine, "terms": terms})(feats)
+
     np.testing.assert_allclose(get("sum"), 0.3 * a + 0.7 * b)
     np.testing.assert_allclose(get("product"), a**0.3 * b**0.7)
     np.testing.assert_allclose(get("geometric"), (a**0.3 * b**0.7) ** (1 / 1.0))

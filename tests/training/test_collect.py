@@ -24,7 +24,7 @@ def test_fallen_reset_episodes_run_their_full_length_on_the_floor():
     head = np.array(
         [
             collector.envs[0].extract_features(q[None].astype(np.float64), v[None].astype(np.float64)).head_height[0]
-            for q, v in zip(buffer.arrays["next_qpos"][-10:], buffer.arrays["next_qvel"][-10:])
+            for q, v in zip(buffer.arrays["next_qpos"][-10:], buffer.arrays["next_qvel"][-10:], strict=True)
         ]
     )
     assert (head < 0.8).all()

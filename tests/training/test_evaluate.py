@@ -55,7 +55,7 @@ def test_every_library_reward_against_every_baseline(results):
             assert set(cells) == methods
             for s in cells.values():
                 assert s["n"] == episodes  # the same episodes for every method
-                assert 0 <= min(s["values"]) and max(s["values"]) <= STEPS
+                assert min(s["values"]) >= 0 and max(s["values"]) <= STEPS
             assert cells["random_z_best"]["mean"] >= cells["random_z"]["mean"] - 1e-9
         assert set(section["stand_upright"]) == methods
         assert all(0 <= s["mean"] <= 1 for s in section["stand_upright"].values())

@@ -1,4 +1,4 @@
-"""`bfm`: the command line of the BFM service (serve, info, infer, rollout, bench); `bfm COMMAND --help` shows examples."""
+"""`bfm`: the command line of the BFM service (serve, info, infer, rollout, bench); `bfm CMD --help` has examples."""
 
 from __future__ import annotations
 

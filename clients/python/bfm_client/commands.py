@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import os
@@ -132,17 +133,17 @@ def rollout(client: Client, args: argparse.Namespace) -> int:
     if args.rrd and args.jsonl:
         raise SystemExit("bfm rollout: --rrd and --jsonl would run two different simulations: give one of them")
     init = args.init if args.init in ("default", "random", "fall") else {"pose": args.init}
-    task = dict(
-        z=args.z and np.load(args.z),
-        reward=reward_of(args),
-        goal=args.goal,
-        tracking=args.clip,
-        steps=args.steps,
-        seed=args.seed,
-        init=init,
-        score=args.score,
-        weighted=args.weighted,
-    )
+    task = {
+        "z": args.z and np.load(args.z),
+        "reward": reward_of(args),
+        "goal": args.goal,
+        "tracking": args.clip,
+        "steps": args.steps,
+        "seed": args.seed,
+        "init": init,
+        "score": args.score,
+        "weighted": args.weighted,
+    }
     if args.rrd:
         # The server answers a recording in one piece once simulated: all a bar could show is the wait.
         with ThreadPoolExecutor(1) as pool:
@@ -151,20 +152,18 @@ def rollout(client: Client, args: argparse.Namespace) -> int:
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB); open it with: rerun {path}", file=sys.stderr)
         return 0
     bar = progress.bar(args.steps, "rollout", disable=args.quiet)
-    out = open(args.jsonl, "w") if args.jsonl else None
     summary = None
-    try:
-        for item in client.rollout(**task):
-            if out:
-                out.write(json.dumps(item.to_json()) + "\n")
-            if isinstance(item, Frame):
-                bar.update(1)
-            else:
-                summary = item
-    finally:
-        bar.close()
-        if out:
-            out.close()
+    with open(args.jsonl, "w") if args.jsonl else contextlib.nullcontext() as out:
+        try:
+            for item in client.rollout(**task):
+                if out:
+                    out.write(json.dumps(item.to_json()) + "\n")
+                if isinstance(item, Frame):
+                    bar.update(1)
+                else:
+                    summary = item
+        finally:
+            bar.close()
     if summary is None:
         raise BFMError("the rollout stream ended without a summary (the server stopped mid-way; its log says why)")
     print(json.dumps(summary.to_json()))

@@ -1,4 +1,4 @@
-"""The client's exceptions: one base, `BFMError`, and a subclass per way a call can fail, each raised `from` its cause."""
+"""The client's exceptions: one base, `BFMError`, a subclass per way a call can fail, each raised `from` its cause."""
 
 from __future__ import annotations
 

@@ -129,7 +129,7 @@ class _Builder:
             clash = sorted(set(order[: len(args)]) & set(params))
             if clash:
                 raise TypeError(f"R.{name}: {clash} given twice")
-            return term(name, **dict(zip(order, args)), **params)
+            return term(name, **dict(zip(order, args, strict=False)), **params)
 
         build.__name__ = build.__qualname__ = name
         return build

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 from websockets.asyncio.client import connect as async_connect
@@ -88,7 +88,7 @@ class _Stream:
 class ActStream(_Stream):
     """`with client.act_stream(z) as stream: action = stream.send(obs)`; z and mean persist between frames."""
 
-    def __enter__(self) -> ActStream:
+    def __enter__(self) -> Self:
         for attempt in range(self.retries + 1):
             try:
                 self._ws = sync_connect(
@@ -117,7 +117,7 @@ class ActStream(_Stream):
 class AsyncActStream(_Stream):
     """`async with client.act_stream(z) as stream: action = await stream.send(obs)`."""
 
-    async def __aenter__(self) -> AsyncActStream:
+    async def __aenter__(self) -> Self:
         for attempt in range(self.retries + 1):
             try:
                 self._ws = await async_connect(

@@ -48,5 +48,7 @@ def test_every_async_method_answers_as_the_sync_client(server, wire, tmp_path):
         sync_items = list(sync.rollout(goal.z, steps=3, seed=0))
     assert [type(i) for i in items] == [Frame, Frame, Frame, Summary]
     np.testing.assert_array_equal(items[-2].qpos, sync_items[-2].qpos)
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)], capture_output=True)
+    verify = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(path)], capture_output=True, check=False
+    )
     assert verify.returncode == 0, verify.stderr

@@ -77,9 +77,11 @@ def test_connection_failures_are_retried_then_raised():
         attempts.append(request.url.path)
         raise httpx.ConnectError("refused", request=request)
 
-    with Client("http://127.0.0.1:9", retries=2, transport=httpx.MockTransport(refuse)) as client:
-        with pytest.raises(ConnectionFailed) as caught:
-            client.model_info()
+    with (
+        Client("http://127.0.0.1:9", retries=2, transport=httpx.MockTransport(refuse)) as client,
+        pytest.raises(ConnectionFailed) as caught,
+    ):
+        client.model_info()
     assert len(attempts) == 3 and isinstance(caught.value.__cause__, httpx.ConnectError)
     with Client(f"http://127.0.0.1:{_closed_port()}", retries=1) as client:
         with pytest.raises(ConnectionFailed):

@@ -26,6 +26,7 @@ def _index_reachable(tmp: Path) -> str | None:
         probe = subprocess.run(
             [*PIP, "download", "-q", "--no-deps", *QUICK, "-d", str(tmp), "msgpack"],
             capture_output=True,
+            check=False,
             text=True,
             timeout=30,
         )
@@ -51,6 +52,7 @@ def fresh_venv(tmp_path_factory) -> Path:
     install = subprocess.run(
         [*PIP, "--python", str(python), "install", "-q", *QUICK, str(source)],
         capture_output=True,
+        check=False,
         text=True,
         timeout=300,
     )
@@ -79,14 +81,21 @@ def test_the_fresh_install_imports_talks_to_the_server_and_has_the_cli(fresh_ven
         [str(fresh_venv / "bin" / "python"), "-c", code, server.url],
         cwd=tmp_path,
         capture_output=True,
+        check=False,
         text=True,
         env={"PATH": os.environ["PATH"]},
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "float32 (16,) []"
-    serve = subprocess.run([str(fresh_venv / "bin" / "bfm"), "serve"], cwd=tmp_path, capture_output=True, text=True)
+    serve = subprocess.run(
+        [str(fresh_venv / "bin" / "bfm"), "serve"], cwd=tmp_path, capture_output=True, check=False, text=True
+    )
     assert serve.returncode == 2 and "server is not installed" in serve.stderr
     info = subprocess.run(
-        [str(fresh_venv / "bin" / "bfm"), "info", "--url", server.url], cwd=tmp_path, capture_output=True, text=True
+        [str(fresh_venv / "bin" / "bfm"), "info", "--url", server.url],
+        cwd=tmp_path,
+        capture_output=True,
+        check=False,
+        text=True,
     )
     assert info.returncode == 0 and "t_pose" in info.stdout, info.stderr

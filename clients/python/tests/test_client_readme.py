@@ -67,12 +67,14 @@ def test_every_bfm_command_runs_as_printed(tiny_checkpoint, tmp_path):
             time.sleep(0.2)
         for command in commands:
             done = subprocess.run(
-                ["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
+                ["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, check=False, text=True, timeout=120
             )
             assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
         rrds = sorted(tmp_path.glob("*.rrd"))
         assert [p.name for p in rrds] == ["squat.rrd", "t_pose.rrd", "walk.rrd"]
-        verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", *map(str, rrds)], capture_output=True)
+        verify = subprocess.run(
+            [sys.executable, "-m", "rerun", "rrd", "verify", *map(str, rrds)], capture_output=True, check=False
+        )
         assert verify.returncode == 0, verify.stderr
         assert len((tmp_path / "frames.jsonl").read_text().splitlines()) == 201  # 200 frames, then the summary
     finally:
@@ -87,6 +89,7 @@ def test_python_examples_run(server, tmp_path, index):
         cwd=tmp_path,
         env=_env(BFM_URL=server.url),
         capture_output=True,
+        check=False,
         text=True,
         timeout=120,
     )

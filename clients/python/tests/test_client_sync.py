@@ -118,5 +118,7 @@ def test_record_writes_a_valid_rrd(server, tmp_path):
     with Client(server.url) as client:
         path = client.record(tmp_path / "sub" / "walk.rrd", reward="walk", steps=10, seed=0)
     assert path.stat().st_size > 0
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)], capture_output=True, text=True)
+    verify = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(path)], capture_output=True, check=False, text=True
+    )
     assert verify.returncode == 0, verify.stderr

@@ -17,7 +17,10 @@ $(VENV)/.installed: pyproject.toml clients/python/pyproject.toml
 serve: setup
 	$(PY) -m service
 
+# Lint and format checks first: a finding fails `make test` before the (slower) tests run.
 test: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(PY) -m pytest -q
 
 bench: setup

@@ -12,7 +12,7 @@ from service.errors import CatchAllMiddleware, install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
 from service.recording import Recorder
 from service.rollouts import RolloutPool
-from service.routers import act, health, infer, model, rollout
+from service.routers import act, docs, health, home, infer, model, rollout
 from service.schemas import ErrorResponse
 from service.security import APIKeyMiddleware, BodyLimitMiddleware
 from service.settings import Settings, get_settings
@@ -71,12 +71,14 @@ def create_app(settings: Settings | None = None, preloaded: ServiceState | None 
         version="0.1.0",
         lifespan=lifespan,
         responses=ERRORS,
+        docs_url=None,  # /docs and /redoc come from routers/docs.py, with their files served here, not a CDN
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.service = None
     install_error_handlers(app)
-    for router in (health.router, model.router, infer.router, act.router, rollout.router):
+    for router in (home.router, docs.router, health.router, model.router, infer.router, act.router, rollout.router):
         app.include_router(router)
     app.add_middleware(CatchAllMiddleware)  # innermost: errors become 500s before metrics count them
     if settings.api_key is not None:

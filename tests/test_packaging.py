@@ -2,6 +2,8 @@
 
 import re
 import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,3 +58,21 @@ def test_shipped_checkpoint_is_small_and_complete():
     names = {p.name for p in folder.iterdir()}
     assert {"config.json", "model.safetensors", "bfm_metadata.json", "inference_buffer.safetensors"} <= names
     assert sum(p.stat().st_size for p in folder.iterdir()) < 30 * 2**20
+
+
+def test_make_test_runs_ruff_before_the_tests():
+    recipe = re.search(r"^test:.*\n((?:\t.*\n)+)", (ROOT / "Makefile").read_text(), re.MULTILINE).group(1)
+    commands = [line.strip() for line in recipe.splitlines()]
+    assert commands == ["$(VENV)/bin/ruff check .", "$(VENV)/bin/ruff format --check .", "$(PY) -m pytest -q"]
+    assert re.search(r'dev = \[[^\]]*"ruff~=0\.\d+\.\d+"', (ROOT / "pyproject.toml").read_text())
+
+
+def test_ruff_with_the_project_config_fails_on_a_finding(tmp_path):
+    ruff = Path(sys.executable).parent / "ruff"
+    config = ["--config", str(ROOT / "pyproject.toml")]
+    (tmp_path / "unused.py").write_text("import os\n")
+    (tmp_path / "unformatted.py").write_text("x = {'a':1}\n")
+    lint = subprocess.run([ruff, "check", *config, tmp_path / "unused.py"], capture_output=True, text=True, check=False)
+    assert lint.returncode == 1 and "F401" in lint.stdout, lint.stdout
+    check = [ruff, "format", "--check", *config, tmp_path / "unformatted.py"]
+    assert subprocess.run(check, capture_output=True, check=False).returncode == 1

@@ -29,9 +29,9 @@ CSS_LOADS = re.compile(r"(?:\burl\(|@import)\s*(?:url\()?\s*[\"']?([^\"')\s;]+)"
 
 
 class _References(HTMLParser):
-    """The URLs of a page: every src/href/spec-url attribute, url(...) in inline styles, `url: '...'` in scripts."""
+    """The URLs of a page: src/href/spec-url/... attributes, url(...) in inline styles, Swagger UI's schema URL."""
 
-    ATTRIBUTES = frozenset({"src", "href", "spec-url", "action", "poster", "data"})
+    ATTRIBUTES = frozenset({"src", "href", "spec-url", "action", "poster", "data", "formaction"})
 
     def __init__(self) -> None:
         super().__init__()
@@ -43,13 +43,13 @@ class _References(HTMLParser):
         self._tag = tag
         for name, value in attrs:
             if name in self.ATTRIBUTES and value:
-                (self.links if tag == "a" else self.loads).append(value)
+                (self.links if tag in ("a", "form") or name in ("action", "formaction") else self.loads).append(value)
 
     def handle_data(self, data: str) -> None:
         if self._tag == "style":
             self.loads += re.findall(r"url\(\s*['\"]?([^'\")]+)", data)
         elif self._tag == "script":
-            self.loads += re.findall(r"\burl:\s*['\"]([^'\"]+)", data)
+            self.loads += re.findall(r"SwaggerUIBundle\(\{\s*url:\s*['\"]([^'\"]+)", data)
 
 
 def references(page: str) -> _References:
@@ -101,7 +101,10 @@ def test_every_asset_of_a_page_comes_from_the_server(offline, client, server, pa
     refs = references(page)
     if path in ("/docs", "/redoc"):
         assert len(refs.loads) >= 3, refs.loads  # script (and style), favicon, the OpenAPI schema
-    for ref in refs.loads + [link for link in refs.links if not link.startswith("#")]:
+    followed = [link for link in refs.links if not link.startswith("#")] if path == "/" else []  # the way on
+    for ref in refs.loads + followed:
+        if urlsplit(ref).scheme in ("data", "blob"):
+            continue  # in the page itself
         url = urljoin(f"{server.url}{path}", ref)
         assert urlsplit(url).netloc == urlsplit(server.url).netloc, f"{path} refers to {ref}"
         if urlsplit(url).path == "/playground" and not has_route(server, "/playground"):

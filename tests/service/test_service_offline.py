@@ -3,6 +3,7 @@ file the server serves makes a browser ask another host for anything."""
 
 from __future__ import annotations
 
+import asyncio
 import html
 import ipaddress
 import json
@@ -192,3 +193,18 @@ def test_home_page_escapes_what_it_shows():
     }
     page = home.render_page(about, "http://127.0.0.1:1/")
     assert "<script>" not in page and "&lt;script&gt;" in page and "a &amp; b" in page
+
+
+def test_home_answers_while_the_model_loads(tiny_checkpoint):
+    from service.main import create_app
+    from service.settings import Settings
+
+    async def ask() -> tuple[dict, httpx.Response]:
+        transport = httpx.ASGITransport(create_app(Settings(checkpoint=tiny_checkpoint)))  # no lifespan: no model
+        async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1") as client:
+            return (await client.get("/")).json(), await client.get("/", headers=BROWSER)
+
+    about, page = asyncio.run(ask())
+    assert about["status"] == "loading" and about["checkpoint"]["sha256"] is None
+    assert about["checkpoint"]["name"] == tiny_checkpoint.name
+    assert page.status_code == 200 and "loading" in page.text

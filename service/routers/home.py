@@ -12,7 +12,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from service.routers.docs import ASSETS
 
-router = APIRouter(tags=["home"])
+router = APIRouter(include_in_schema=False)
 
 LINKS = {
     "docs": ("/docs", "Swagger UI: every route with its schema, and try it out"),
@@ -78,7 +78,7 @@ pre{{background:#f4f4f4;padding:.8rem;overflow-x:auto}}</style></head>
 """
 
 
-@router.get("/", include_in_schema=False)
+@router.get("/")
 async def home(request: Request) -> Response:
     """HTML when the client asks for it (a browser does), JSON otherwise (`Accept: application/json`, curl)."""
     about = _about(request)

@@ -128,8 +128,7 @@ def test_the_docs_pages_load_the_real_bundles(offline, client):
 
 
 def test_an_unknown_docs_asset_is_a_clear_404(client):
-    answer = client.get("/docs/assets/../main.py")
-    assert answer.status_code == 404
+    assert client.get("/docs/assets/..%2F__init__.py").status_code == 404  # nothing outside the four files
     answer = client.get("/docs/assets/swagger-ui.js")
     assert answer.status_code == 404 and "swagger-ui-bundle.js" in answer.json()["detail"]
 

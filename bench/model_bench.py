@@ -47,7 +47,7 @@ def s1_model_figures(calls: int = 5, rounds: int = 3, backward_states: int = 100
     the server runs), and act on one observation with a thread per core, to show what that costs."""
     bfm = model.BFM(S1_CONFIG, model.FBNetworks(S1_CONFIG))
     with tempfile.TemporaryDirectory() as folder:
-        bfm.save(folder)
+        model.save(bfm, folder)
         started = time.perf_counter()
         bfm = model.load(folder)
         load_s = time.perf_counter() - started

@@ -1,5 +1,6 @@
 """Relabelling buffer states with a reward: sim's vectorised path against the suite's reward per state, and
-named reward inference on the service's cached buffer against recomputing features and B per request.
+named reward inference: the server's first request against a repeated one (its z cache), and relabelling the
+start-up cache of features and B against recomputing them per request.
 
     python -m bench.relabel [--n 10000]      # the first comparison alone
 
@@ -96,54 +97,54 @@ def vectorised_vs_suite(n: int, rounds: int) -> dict:
 
 
 def named_reward_inference(checkpoint: Path, url: str, calls: int, rounds: int) -> dict:
-    """z for a library reward by name: POST /infer/reward and the service's cached path in this process, against
-    recomputing the buffer's features and B(s') and relabelling each state, as a server without the cache would."""
-    from service import tasks
-    from service.schemas import RewardInference
+    """z for a named reward: the server's first request for a spec (a z-cache miss: relabel the cached buffer)
+    against a repeated one (a hit), and, in this process, relabelling the start-up cache (features and B(s')
+    computed once) against recomputing the buffer's features and B per request, as a server without it would."""
+    from relabel import RelabelBuffer
     from service.settings import Settings
-    from service.state import load_state
+    from service.state import load_checkpoint
 
-    state = load_state(Settings(checkpoint=checkpoint))  # the service's own start-up cache, here
-    bfm, backend = state.model, state.backend
+    loaded = load_checkpoint(Settings(checkpoint=checkpoint))  # the service's own start-up cache, here
+    bfm, backend, buffer = loaded.model, loaded.backend, loaded.buffer
     arrays = model.load_inference_buffer(checkpoint)
-    qpos, qvel, ctrl = (arrays[k].astype(np.float64) for k in ("qpos", "qvel", "ctrl"))
     reward_fn = sim.parse_reward({"name": NAMED_REWARD})
-    how = RewardInference()
+    fresh = iter(range(10**9))  # a new `move` speed per call: a spec the server has not cached yet
 
-    def cached() -> np.ndarray:
-        return tasks.reward_from_spec(state, {"name": NAMED_REWARD}, how).z
+    def relabel_cached() -> np.ndarray:
+        return buffer.infer(reward_fn)[0]
 
     def recompute() -> np.ndarray:
-        features = backend.extract_features(qpos, qvel, ctrl)
-        return bfm.infer_reward(features.observation(), reward_fn(features).astype(np.float32)).numpy()
+        return RelabelBuffer.from_arrays(bfm, backend, arrays).infer(reward_fn)[0]
 
-    try:
-        with httpx.Client(base_url=url, timeout=60) as client:
+    with httpx.Client(base_url=url, timeout=60) as client:
 
-            def served() -> np.ndarray:
-                return np.asarray(client.post("/infer/reward", json={"reward": NAMED_REWARD}).json()["z"])
+        def served(reward: object) -> np.ndarray:
+            answer = client.post("/infer/reward", json={"reward": reward})
+            answer.raise_for_status()
+            return np.asarray(answer.json()["z"], np.float32)
 
-            for z in (served(), recompute()):
-                if not np.allclose(z, cached(), atol=1e-4):
-                    raise AssertionError("reward inference differs between the cached and the recomputed path")
-            slow_calls = max(1, calls // 10)
-            times = Rounds.of(
-                {
-                    "served_cached": lambda: mean_seconds(served, calls, warmup=1),
-                    "in_process_cached": lambda: mean_seconds(cached, calls, warmup=1),
-                    "recompute": lambda: mean_seconds(recompute, slow_calls, warmup=0),
-                },
-                rounds,
-            )
-    finally:
-        state.close()
-    label = f"z for reward '{NAMED_REWARD}' on {len(qpos)} buffer states"
+        def first() -> np.ndarray:
+            return served({"name": "move", "params": {"speed": 1.0 + 1e-6 * next(fresh)}})
+
+        if not np.array_equal(served(NAMED_REWARD), served(NAMED_REWARD)):
+            raise AssertionError("a cached z differs from the first answer")
+        if not np.allclose(served(NAMED_REWARD), recompute(), atol=1e-4):
+            raise AssertionError("reward inference differs between the served and the recomputed path")
+        times = Rounds.of(
+            {
+                "served_first": lambda: mean_seconds(first, calls, warmup=0),
+                "served_repeated": lambda: mean_seconds(lambda: served(NAMED_REWARD), calls, warmup=1),
+                "relabel_cached": lambda: mean_seconds(relabel_cached, calls, warmup=1),
+                "recompute": lambda: mean_seconds(recompute, max(1, calls // 10), warmup=0),
+            },
+            rounds,
+        )
+    label = f"z for a named reward on {len(buffer)} buffer states"
     return {
-        "figures": {f"{name}_ms": 1e3 * times.median(name) for name in times.samples} | {"states": len(qpos)},
+        "figures": {f"{name}_ms": 1e3 * times.median(name) for name in times.samples} | {"states": len(buffer)},
         "ratios": [
-            times.ratio("recompute", "served_cached", f"{label}: recompute B + relabel / served on the cache"),
-            times.ratio("recompute", "in_process_cached", f"{label}: recompute B + relabel / cached, in-process"),
-            times.ratio("served_cached", "in_process_cached", f"{label}: served / in-process, both cached"),
+            times.ratio("served_first", "served_repeated", f"{label}: first request / repeated (z cache), served"),
+            times.ratio("recompute", "relabel_cached", f"{label}: recompute B + relabel / relabel the start-up cache"),
         ],
         "samples": times.samples,
     }

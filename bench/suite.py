@@ -62,7 +62,7 @@ TITLES = {
     "act_throughput": "/act throughput with concurrent clients, batched and unbatched",
     "rollout_modes": "Rollout steps per second: in-process, served, recorded",
     "rollout_concurrency": "Rollouts at once",
-    "reward_inference": "Named reward inference: cached buffer against recomputing B",
+    "reward_inference": "Named reward inference: repeated against first (z cache), cached buffer against recomputing B",
     "relabel": "Relabelling: vectorised against the suite per state",
     "codec": "Wire codec: msgpack against JSON",
     "model_s1": "In-process model at S-1 size (random weights)",

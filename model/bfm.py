@@ -7,7 +7,6 @@ return float32 tensors on the model's device. Observations are normalised inside
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -32,12 +31,6 @@ class BFM:
         self.action_dim = config.action_dim
         self.z_dim = config.archi.z_dim
         self.seq_length = config.seq_length
-
-    def save(self, path: str | Path) -> Path:
-        """Write config.json, model.safetensors and our metadata into the folder `path`."""
-        from model.checkpoint import save  # checkpoint imports this module
-
-        return save(self, path)
 
     def num_parameters(self) -> dict[str, int]:
         return {name: sum(p.numel() for p in module.parameters()) for name, module in self.networks.named_children()}

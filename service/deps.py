@@ -1,24 +1,14 @@
-"""Shared dependencies of the routers: the loaded state, run-time shape checks, conversions.
+"""Run-time shape checks of the routers (against the model's dimensions and the settings) and conversions.
 
-The dependencies are `async def` on purpose: FastAPI runs plain `def` dependencies on its thread pool, which
-would cost a thread hop per request and grow threads under load.
+The state dependency is `service.state.get_state`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from starlette.requests import HTTPConnection
 
-from service.errors import ServiceError, bad_input
-from service.state import ServiceState
-
-
-async def get_state(connection: HTTPConnection) -> ServiceState:
-    state = getattr(connection.app.state, "service", None)
-    if state is None:
-        raise ServiceError(503, "the model is still loading", headers={"Retry-After": "1"})
-    return state
+from service.errors import bad_input
 
 
 def to_numpy(tensor: torch.Tensor) -> np.ndarray:

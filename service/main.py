@@ -7,16 +7,13 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from service.batching import ActBatcher
 from service.errors import CatchAllMiddleware, install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
-from service.recording import Recorder
-from service.rollouts import RolloutPool
 from service.routers import act, docs, health, home, infer, model, rollout
 from service.schemas import ErrorResponse
 from service.security import APIKeyMiddleware, BodyLimitMiddleware
 from service.settings import Settings, get_settings
-from service.state import ServiceState, load_state
+from service.state import Checkpoint, ServiceState, load_checkpoint
 
 DESCRIPTION = """A behavioural foundation model (forward-backward, Meta Motivo style) for the MuJoCo humanoid:
 turn a reward, a goal pose or a motion into a task latent z, act with it, or run whole rollouts server-side.
@@ -36,34 +33,22 @@ ERRORS = {
 }
 
 
-def create_app(settings: Settings | None = None, preloaded: ServiceState | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, preloaded: Checkpoint | None = None) -> FastAPI:
     """The app for `settings` (default: from the environment); `preloaded` skips loading in the lifespan."""
     settings = settings or get_settings()
     metrics = Metrics()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        state = preloaded or await asyncio.to_thread(load_state, settings)
-        state.metrics = metrics
-        state.batcher = ActBatcher(
-            state.model,
-            state.compute,
-            settings.act_batch_window_ms / 1e3,
-            settings.act_max_batch_rows,
-            metrics.record_batch,
-        )
-        state.batcher.start()
-        state.recorder = Recorder(state.backend.model, state.backend.control_dt)
-        state.rollouts = RolloutPool(settings.rollout_workers, state.backend.spec(), metrics, settings.retry_after_s)
+        checkpoint = preloaded or await asyncio.to_thread(load_checkpoint, settings)
+        state = ServiceState(settings, checkpoint, metrics)
+        state.start()
         app.state.service = state
         try:
             yield
         finally:
             app.state.service = None
-            await state.batcher.stop()
-            state.rollouts.close()
-            state.recorder.close()
-            state.close()
+            await state.close()
 
     app = FastAPI(
         title="BFM humanoid inference service",

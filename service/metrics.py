@@ -35,6 +35,14 @@ class Metrics:
         self.rollouts = Counter("bfm_rollouts_total", "rollouts by outcome", ["status"], registry=r)
         self.steps = Counter("bfm_sim_steps_total", "control steps simulated", registry=r)
         self.ws_frames = Counter("bfm_ws_frames_total", "WebSocket /act/stream frames answered", registry=r)
+        self.z_cache = Counter(
+            "bfm_z_cache_lookups_total",
+            "z of rewards relabelled on the buffer, by cache result",
+            ["result"],
+            registry=r,
+        )
+        for result in ("hit", "miss"):  # both series from the start, so a rate over them is defined
+            self.z_cache.labels(result)
 
     def render(self) -> tuple[bytes, str]:
         return generate_latest(self.registry), CONTENT_TYPE_LATEST
@@ -42,6 +50,9 @@ class Metrics:
     def record_batch(self, requests: int, rows: int) -> None:
         self.batch_requests.observe(requests)
         self.batch_rows.observe(rows)
+
+    def record_z_lookup(self, hit: bool) -> None:
+        self.z_cache.labels("hit" if hit else "miss").inc()
 
 
 class MetricsMiddleware:

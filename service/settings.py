@@ -1,9 +1,14 @@
-"""Server configuration: one pydantic-settings class, read from `BFM_*` environment variables and CLI flags."""
+"""Server configuration: one pydantic-settings class, read from `BFM_*` environment variables and CLI flags.
+
+Every field is a flag of `python -m service` (pydantic-settings' own CLI: `--torch-threads 2`), and a variable
+(`BFM_TORCH_THREADS=2`); a flag wins over the variable.
+"""
 
 from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -12,7 +17,13 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 class Settings(BaseSettings):
     """Everything an operator may tune; every limit here is enforced per request (4xx beyond it)."""
 
-    model_config = SettingsConfigDict(env_prefix="BFM_", extra="ignore")
+    model_config = SettingsConfigDict(
+        env_prefix="BFM_",
+        extra="ignore",
+        cli_prog_name="python -m service",
+        cli_kebab_case=True,
+        cli_hide_none_type=True,
+    )
 
     checkpoint: Path = Field(Path("checkpoints/default"), description="checkpoint folder to serve")
     device: str = Field("cpu", description="torch device for the model")
@@ -33,7 +44,9 @@ class Settings(BaseSettings):
     max_clip_frames: int = Field(10_000, ge=1, le=100_000, description="most frames of a tracking clip")
     act_batch_window_ms: float = Field(1.0, ge=0.0, le=100.0, description="how long /act waits to batch others")
     act_max_batch_rows: int = Field(4096, ge=1, le=65_536, description="rows that end a batching window early")
-    api_key: SecretStr | None = Field(None, description="if set, every route but health needs X-API-Key")
+    api_key: SecretStr | None = Field(
+        None, description="if set, every route but health needs X-API-Key (prefer the variable: flags show in ps)"
+    )
     max_body_bytes: int = Field(
         64 * 2**20,
         ge=1024,
@@ -41,6 +54,10 @@ class Settings(BaseSettings):
     )
     graceful_shutdown_s: float = Field(10.0, ge=0, le=3600, description="on stop, how long open streams may finish")
     retry_after_s: int = Field(1, ge=1, le=3600, description="Retry-After of a 503 when the rollout pool is full")
+    z_cache_size: int = Field(
+        1024, ge=0, le=1_000_000, description="z of named rewards kept for repeated requests (LRU); 0: no cache"
+    )
+    log_level: Literal["critical", "error", "warning", "info", "debug"] = Field("info", description="server log level")
 
 
 @lru_cache

@@ -1,7 +1,8 @@
-"""Everything loaded once at start-up: the model, the backend, the inference buffer and its caches.
+"""Everything the server holds while it runs: the loaded checkpoint, and the runtime built on it in the lifespan.
 
-The buffer's B(s') and reward features are computed here, once, so that reward inference on the buffer is
-a weighted sum over cached rows: no network pass and no physics per request.
+`load_checkpoint` reads and checks a checkpoint folder once (the model, its backend, the inference buffer with
+B(s') and reward features cached, so that reward inference is a weighted sum over cached rows). `ServiceState`
+declares every resource a request may use; the app's lifespan builds it and closes it.
 """
 
 from __future__ import annotations
@@ -17,19 +18,24 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import mujoco
-import numpy as np
 import torch
+from starlette.requests import HTTPConnection
 
 import model as bfm
 import sim
 from model.checkpoint import WEIGHTS_FILE
-from service.errors import bad_input
+from relabel import RelabelBuffer
+from service.batching import ActBatcher
+from service.errors import ServiceError, bad_input
+from service.metrics import Metrics
+from service.recording import Recorder
+from service.rollouts import RolloutPool
 from service.settings import Settings
+from service.zcache import ZCache
 
 T = TypeVar("T")
 
 log = logging.getLogger("service")
-CHUNK = 65_536  # buffer rows per B pass at start-up: bounds the activations' memory
 PUBLIC_BACKEND = {"id": "humenv"}  # a public Meta Motivo checkpoint carries no metadata: its env is HumEnv
 
 
@@ -37,30 +43,58 @@ class StartupError(Exception):
     """The server cannot start; the message is one line for the operator."""
 
 
-@dataclass
-class BufferCache:
-    """The inference buffer's next states as B(s') rows and as reward features, row-aligned."""
+@dataclass(frozen=True)
+class Checkpoint:
+    """A checkpoint folder loaded and checked: the model, its backend, and the relabelling buffer (if any)."""
 
-    embeddings: torch.Tensor  # N x z_dim
-    features: sim.Features  # N states
-
-    def __len__(self) -> int:
-        return self.embeddings.shape[0]
+    path: Path
+    model: bfm.BFM
+    backend: Any  # for pure conversions (qpos -> obs) on the compute thread; rollouts make their own
+    buffer: RelabelBuffer | None
+    sha256: str
 
 
 class ServiceState:
-    """The loaded resources and the one thread that runs inference and request-side sim conversions."""
+    """The runtime of one app: the checkpoint's resources, the threads that use them, and the metrics."""
 
-    def __init__(self, settings: Settings, model: bfm.BFM, backend: Any, buffer: BufferCache | None, sha256: str):
+    settings: Settings
+    model: bfm.BFM
+    backend: Any
+    buffer: RelabelBuffer | None
+    checkpoint_name: str
+    checkpoint_sha256: str
+    metrics: Metrics
+    compute: ThreadPoolExecutor  # inference and request-side sim conversions
+    z_cache: ZCache  # z of rewards relabelled on the buffer
+    batcher: ActBatcher  # /act and the WebSocket stream
+    recorder: Recorder  # .rrd files
+    rollouts: RolloutPool
+
+    def __init__(self, settings: Settings, checkpoint: Checkpoint, metrics: Metrics) -> None:
         self.settings = settings
-        self.model = model
-        self.backend = backend  # for pure conversions (qpos -> obs); only the compute thread touches it
-        self.buffer = buffer
-        self.checkpoint_sha256 = sha256
-        self.checkpoint_name = settings.checkpoint.resolve().name
+        self.model = checkpoint.model
+        self.backend = checkpoint.backend
+        self.buffer = checkpoint.buffer
+        self.checkpoint_name = checkpoint.path.resolve().name
+        self.checkpoint_sha256 = checkpoint.sha256
+        self.metrics = metrics
         # One thread: the backend's scratch MjData is not thread-safe, and on a few cores a second inference
         # thread would only fight the first for them.
         self.compute = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-compute")
+        self.z_cache = ZCache(settings.z_cache_size, metrics.record_z_lookup)
+        self.batcher = ActBatcher(
+            self.model,
+            self.compute,
+            settings.act_batch_window_ms / 1e3,
+            settings.act_max_batch_rows,
+            metrics.record_batch,
+        )
+        self.recorder = Recorder(self.backend.model, self.backend.control_dt)
+        self.rollouts = RolloutPool(settings.rollout_workers, self.backend.spec(), metrics, settings.retry_after_s)
+
+    def start(self) -> None:
+        """Start the batcher's consumers (on the running event loop)."""
+        self.batcher.start()
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
         """`fn(*args)` on the compute thread; the model's ValueErrors (bad input it caught) become 422s."""
@@ -69,17 +103,28 @@ class ServiceState:
         except ValueError as error:
             raise bad_input(str(error)) from None
 
-    def close(self) -> None:
+    async def close(self) -> None:
+        await self.batcher.stop()
+        self.rollouts.close()
+        self.recorder.close()
         self.compute.shutdown(wait=True, cancel_futures=True)
 
 
-def load_state(settings: Settings) -> ServiceState:
+async def get_state(connection: HTTPConnection) -> ServiceState:
+    """The routers' dependency (`async`: a plain `def` would cost a thread hop per request)."""
+    state = getattr(connection.app.state, "service", None)
+    if state is None:
+        raise ServiceError(503, "the model is still loading", headers={"Retry-After": "1"})
+    return state
+
+
+def load_checkpoint(settings: Settings) -> Checkpoint:
     """Load and check everything; any inconsistency is a StartupError naming the file or the mismatch."""
     started = time.perf_counter()
     # MuJoCo's default handler appends warnings to MUJOCO_LOG.TXT in the working directory; a server logs them.
     # (The backend still sees every warning through MjData.warning and reports the rollout as unstable.)
     mujoco.set_mju_user_warning(lambda message: log.warning("mujoco: %s", message))
-    path = settings.checkpoint
+    path = Path(settings.checkpoint)
     try:
         model = bfm.load(path, device=settings.device)
         arrays = bfm.load_inference_buffer(path)
@@ -96,10 +141,12 @@ def load_state(settings: Settings) -> ServiceState:
         )
     buffer = None
     if arrays is not None and hasattr(backend, "extract_features"):  # relabelling needs reward features (not HumEnv)
-        buffer = _cache_buffer(model, backend, arrays, path)
+        try:
+            buffer = RelabelBuffer.from_arrays(model, backend, arrays)
+        except ValueError as error:
+            raise StartupError(f"checkpoint {path}: {error}") from None
     # Start-up's big B pass used every core; serving's one-row passes are slower with intra-op threads.
     torch.set_num_threads(settings.torch_threads)
-    state = ServiceState(settings, model, backend, buffer, _sha256(Path(path) / WEIGHTS_FILE))
     log.info(
         "loaded %s (z_dim %d, buffer %d states) in %.1f s",
         path,
@@ -107,7 +154,7 @@ def load_state(settings: Settings) -> ServiceState:
         0 if buffer is None else len(buffer),
         time.perf_counter() - started,
     )
-    return state
+    return Checkpoint(path, model, backend, buffer, _sha256(path / WEIGHTS_FILE))
 
 
 def _make_backend(spec: Any, path: Path) -> Any:
@@ -119,24 +166,6 @@ def _make_backend(spec: Any, path: Path) -> Any:
         raise StartupError(f"checkpoint {path} needs backend {spec} which is not installed ({error})") from None
     except (ValueError, TypeError) as error:
         raise StartupError(f"checkpoint {path}: bad backend spec {spec}: {error}") from None
-
-
-def _cache_buffer(model: bfm.BFM, backend: Any, arrays: dict[str, np.ndarray], path: Path) -> BufferCache:
-    needed = {"qpos": backend.nq, "qvel": backend.nv}
-    for key, width in needed.items():
-        array = arrays.get(key)
-        if array is None or array.ndim != 2 or array.shape[1] != width:
-            got = None if array is None else list(array.shape)
-            raise StartupError(f"checkpoint {path}: inference buffer '{key}' must be (N, {width}), got {got}")
-    qpos, qvel = arrays["qpos"].astype(np.float64), arrays["qvel"].astype(np.float64)
-    ctrl = arrays.get("ctrl")
-    try:
-        features = backend.extract_features(qpos, qvel, None if ctrl is None else ctrl.astype(np.float64))
-        obs = features.observation()
-        embeddings = torch.cat([model.backward(obs[i : i + CHUNK]) for i in range(0, len(obs), CHUNK)])
-    except ValueError as error:
-        raise StartupError(f"checkpoint {path}: inference buffer is unusable: {error}") from None
-    return BufferCache(embeddings=embeddings, features=features)
 
 
 def _sha256(file: Path) -> str:

@@ -1,15 +1,17 @@
 """Task descriptions to z: reward (samples or a spec on the cached buffer), goal, tracking.
 
 Plain functions over the loaded state, run on its compute thread; /infer/* answers them and /rollout uses
-them to turn its task into z. Dimension checks happen here, against the model and backend.
+them to turn its task into z. Dimension checks happen here, against the model and backend. z of a reward
+relabelled on the buffer is cached (`ServiceState.z_cache`): the buffer is frozen, so the same spec and
+inference arguments always give the same z.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from service import library
 from service.deps import check_rows, check_width, to_numpy
@@ -18,23 +20,12 @@ from service.schemas import GoalRequest, RewardInference, RewardSamples, Trackin
 from service.state import ServiceState
 
 
-@dataclass
+@dataclass(frozen=True)
 class InferredZ:
     z: np.ndarray  # (z_dim,) or (N, z_dim)
     method: str
     num_samples: int | None = None
     source: str | None = None
-
-
-def _from_weights(
-    state: ServiceState, embeddings: torch.Tensor, reward: np.ndarray, how: RewardInference
-) -> np.ndarray:
-    model, method = state.model, how.resolved_method
-    if method == "lstsq":
-        z = model.infer_reward_lstsq_from_embeddings(embeddings, reward, ridge=how.ridge)
-    else:
-        z = model.infer_reward_from_embeddings(embeddings, reward, weighted=method == "weighted")
-    return to_numpy(z)
 
 
 def reward_from_samples(state: ServiceState, samples: RewardSamples, how: RewardInference) -> InferredZ:
@@ -63,17 +54,25 @@ def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> I
             "send your own reward samples: {'samples': {'next_obs': [[...]], 'reward': [...]}}"
         )
     n = min(how.num_samples or len(buffer), len(buffer), state.settings.max_samples)
-    rows = np.arange(len(buffer))
-    if n < len(buffer):  # a random subset, reproducible by seed (0 by default)
-        rows = np.sort(np.random.default_rng(how.seed or 0).choice(len(buffer), n, replace=False))
-    features = buffer.features if len(rows) == len(buffer) else buffer.features[rows]
-    embeddings = buffer.embeddings if len(rows) == len(buffer) else buffer.embeddings[torch.from_numpy(rows)]
-    reward = reward_fn(features).astype(np.float32)
-    if not np.isfinite(reward).all():
-        raise bad_input(f"reward {spec} is not finite on some buffer states")
-    if not np.any(reward):  # every method: a zero reward asks for nothing (lstsq would answer z = 0)
-        raise bad_input(f"reward {spec} is zero on every buffer state used, so it gives z no direction")
-    return InferredZ(_from_weights(state, embeddings, reward, how), how.resolved_method, len(rows), "buffer")
+    method = how.resolved_method
+    # The canonical key: the parsed spec (defaults filled in), and only the arguments that change z.
+    key = (
+        json.dumps(reward_fn.spec, sort_keys=True),
+        method,
+        how.ridge if method == "lstsq" else None,
+        n,
+        (how.seed or 0) if n < len(buffer) else None,
+    )
+
+    def infer() -> InferredZ:
+        try:
+            z, used = buffer.infer(reward_fn, method, ridge=how.ridge, num_samples=n, seed=how.seed)
+        except ValueError as error:
+            raise bad_input(str(error)) from None
+        z.setflags(write=False)  # cached: shared by every later answer
+        return InferredZ(z, method, used, "buffer")
+
+    return state.z_cache.get_or_compute(key, infer)
 
 
 def goal(state: ServiceState, request: GoalRequest) -> InferredZ:

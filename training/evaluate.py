@@ -34,6 +34,7 @@ import torch
 
 import model
 import sim
+from relabel import RelabelBuffer
 from sim.features import concatenate_features
 
 START_SETS = ("standing", "fallen")
@@ -286,15 +287,12 @@ def buffer_inputs(bfm: model.BFM, env, buffer: dict | None, rewards: dict[str, s
         return {}, {}
     n = len(buffer["qpos"])
     held = np.random.default_rng(12345).choice(n, size=min(config.goal_states, n // 2), replace=False)
-    keep = np.setdiff1d(np.arange(n), held)
-    qpos, qvel = buffer["qpos"][keep].astype(np.float64), buffer["qvel"][keep].astype(np.float64)
-    ctrl = buffer["ctrl"][keep].astype(np.float64) if "ctrl" in buffer else None
-    feats = sim.extract_features(env, qpos, qvel, ctrl)  # one physics pass for every reward
-    embeddings = bfm.backward(feats.observation())  # B of the buffer's states, computed once for all rewards
+    # Features and B of the kept states, computed once for every reward: the service's relabelling, exactly.
+    relabelled = RelabelBuffer.from_arrays(bfm, env, buffer, rows=np.setdiff1d(np.arange(n), held))
     latents = {
         label: {
-            variant: bfm.infer_reward_from_embeddings(embeddings, r(feats), weighted=weighted).numpy()
-            for variant, weighted in zip(ZERO_SHOT, (False, True), strict=True)
+            variant: relabelled.infer(r, method)[0]
+            for variant, method in zip(ZERO_SHOT, ("plain", "weighted"), strict=True)
         }
         for label, r in rewards.items()
     }

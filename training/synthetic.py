@@ -73,8 +73,8 @@ def synthetic_checkpoint(
     )
     networks._obs_normalizer.running_mean.copy_(obs.mean(0))
     networks._obs_normalizer.running_var.copy_(obs.var(0) + 1e-3)
-    model.BFM(config, networks, {"backend": backend.spec(), "note": "synthetic checkpoint, random weights"}).save(
-        folder
+    model.save(
+        model.BFM(config, networks, {"backend": backend.spec(), "note": "synthetic checkpoint, random weights"}), folder
     )
     model.save_inference_buffer(folder, buffer)
     return folder

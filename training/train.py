@@ -207,7 +207,7 @@ class Run:
             },
         }
         bfm = self.agent.to_bfm(metadata)
-        bfm.save(folder)
+        model.save(bfm, folder)
         index = self.rng.choice(self.buffer.size, size=min(cfg.buffer_export_size, self.buffer.size), replace=False)
         arrays = self.buffer.arrays
         model.save_inference_buffer(

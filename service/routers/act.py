@@ -10,10 +10,10 @@ from bfm_client import codec
 from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from service.deps import check_match, check_rows, check_width, get_state, to_numpy
+from service.deps import check_match, check_rows, check_width, to_numpy
 from service.errors import ServiceError, bad_input
 from service.schemas import ActRequest, ActResponse, StreamFrame, ValueRequest, ValueResponse
-from service.state import ServiceState
+from service.state import ServiceState, get_state
 from service.wire import WireRoute, encode, respond
 
 router = APIRouter(tags=["act"], route_class=WireRoute)

@@ -7,9 +7,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request
 
 from service import tasks
-from service.deps import get_state
 from service.schemas import GoalRequest, InferRewardRequest, TrackingRequest, ZResponse
-from service.state import ServiceState
+from service.state import ServiceState, get_state
 from service.wire import WireRoute, respond
 
 router = APIRouter(prefix="/infer", tags=["infer"], route_class=WireRoute)

@@ -8,9 +8,8 @@ from fastapi import APIRouter, Depends, Request
 
 import sim
 from service import library
-from service.deps import get_state
 from service.schemas import ModelInfo
-from service.state import ServiceState
+from service.state import ServiceState, get_state
 from service.wire import WireRoute, respond
 
 router = APIRouter(tags=["model"], route_class=WireRoute)

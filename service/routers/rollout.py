@@ -16,11 +16,11 @@ from fastapi.responses import StreamingResponse
 from starlette.types import Receive, Scope, Send
 
 from service import library, tasks
-from service.deps import check_width, get_state, to_numpy
+from service.deps import check_width, to_numpy
 from service.errors import bad_input
 from service.rollouts import FrameChannel, RolloutPlan, TrajectoryRecorder, simulate
 from service.schemas import RewardInference, RolloutRequest
-from service.state import ServiceState
+from service.state import ServiceState, get_state
 from service.wire import WireRoute, wants_msgpack
 
 log = logging.getLogger("service")

@@ -13,7 +13,7 @@ import model
 
 @pytest.fixture
 def saved(tmp_path, bfm):
-    return bfm, bfm.save(tmp_path / "ckpt")
+    return bfm, model.save(bfm, tmp_path / "ckpt")
 
 
 def test_save_load_round_trip_is_bit_identical(saved):

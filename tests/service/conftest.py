@@ -26,9 +26,11 @@ def server(tiny_checkpoint) -> Iterator[RunningServer]:
 
 @pytest.fixture(scope="session")
 def strict_server(tiny_checkpoint) -> Iterator[RunningServer]:
-    """API key, a small body cap, one rollout worker and a long batching window (deterministic batching)."""
+    """API key, a small body cap, one rollout worker, a long batching window (deterministic batching), and a
+    z cache of two entries (eviction is observable)."""
     settings = Settings(
         checkpoint=tiny_checkpoint,
+        z_cache_size=2,
         port=free_port(),
         api_key=API_KEY,
         max_body_bytes=64 * 1024,

@@ -113,3 +113,28 @@ def test_python_m_service_serves_on_loopback(tiny_checkpoint):
     finally:
         process.terminate()
         process.wait(timeout=30)
+
+
+def test_every_setting_is_a_flag_and_a_flag_wins_over_its_variable(monkeypatch):
+    from service.__main__ import parse_settings
+    from service.settings import Settings
+
+    help_text = run_service("--help").stdout
+    for name in Settings.model_fields:
+        assert f"--{name.replace('_', '-')}" in help_text, name
+    monkeypatch.setenv("BFM_MAX_STEPS", "7")
+    monkeypatch.setenv("BFM_Z_CACHE_SIZE", "3")
+    settings = parse_settings(["--max-steps", "9", "--api-key", "k", "--log-level", "warning"])
+    assert (settings.max_steps, settings.z_cache_size, settings.log_level) == (9, 3, "warning")
+    assert settings.api_key.get_secret_value() == "k"
+
+
+def test_worker_processes_get_every_setting_through_the_environment(monkeypatch):
+    from service.__main__ import export_to_environment, parse_settings
+    from service.settings import Settings
+
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("BFM_")}
+    monkeypatch.setattr(os, "environ", clean)  # this test's own environment, dropped after it
+    given = parse_settings(["--torch-threads", "3", "--api-key", "secret", "--act-batch-window-ms", "0.5"])
+    export_to_environment(given)
+    assert Settings() == given  # what a uvicorn worker builds from the environment alone

@@ -1,0 +1,77 @@
+"""The direction of imports in CONTRIBUTING.md, and no module cycles, read from the source (local imports too)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("model", "sim", "relabel", "service", "training")
+ALLOWED = {  # which of our packages each one may import
+    "model": set(),
+    "sim": set(),
+    "relabel": {"model", "sim"},
+    "service": {"model", "sim", "relabel"},
+    "training": {"model", "sim", "relabel"},
+}
+ACYCLIC = ("model", "relabel", "service")  # sim's backend modules are being split (issue 11)
+
+
+def module_name(file: Path) -> str:
+    parts = file.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imports(file: Path, modules: set[str]) -> set[str]:
+    """Our modules that `file` imports anywhere in it (a function-local import is still an import)."""
+    found = set()
+    for node in ast.walk(ast.parse(file.read_text())):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+        else:
+            continue
+        found |= {name for name in names if name in modules}
+    return found
+
+
+@pytest.fixture(scope="module")
+def graph() -> dict[str, set[str]]:
+    files = [f for package in PACKAGES for f in (ROOT / package).rglob("*.py")]
+    modules = {module_name(f) for f in files}
+    return {module_name(f): imports(f, modules) - {module_name(f)} for f in files}
+
+
+def test_packages_import_only_what_contributing_allows(graph):
+    wrong = {
+        (module, target)
+        for module, targets in graph.items()
+        for target in targets
+        if target.split(".")[0] != module.split(".")[0] and target.split(".")[0] not in ALLOWED[module.split(".")[0]]
+    }
+    assert not wrong, sorted(wrong)
+
+
+@pytest.mark.parametrize("package", ACYCLIC)
+def test_no_import_cycles(graph, package):
+    inside = {m: {t for t in targets if t.split(".")[0] == package} for m, targets in graph.items()}
+    inside = {m: t for m, t in inside.items() if m.split(".")[0] == package}
+    # A package's __init__ re-exports its modules; a module importing its own package's __init__ closes a cycle.
+    done, path = set(), []
+
+    def visit(module: str) -> None:
+        if module in path:
+            raise AssertionError(f"import cycle: {' -> '.join(path[path.index(module) :] + [module])}")
+        if module in done:
+            return
+        path.append(module)
+        for target in sorted(inside.get(module, ())):
+            visit(target)
+        path.pop()
+        done.add(module)
+
+    for module in sorted(inside):
+        visit(module)

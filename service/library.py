@@ -12,6 +12,7 @@ import numpy as np
 
 import sim
 from service.errors import bad_input
+from service.schemas import INIT_NAMES
 from sim import motions
 
 
@@ -26,6 +27,17 @@ def reward(spec: dict, backend: Any) -> sim.Reward:
         return sim.parse_reward(spec)
     except (ValueError, TypeError, KeyError, RecursionError) as error:
         raise bad_input(str(error).strip("\"'")) from None
+
+
+def offered(backend: Any) -> dict[str, list[str]]:
+    """The names a request may use on `backend`: rewards, poses, clips and named initial states."""
+    dmc = backend.spec()["id"] == "dmc_humanoid"  # the library's poses and clips are dm_control states
+    return {
+        "rewards": sim.reward_names(),
+        "poses": pose_names() if dmc else [],
+        "clips": clip_names() if dmc else [],
+        "inits": list(INIT_NAMES),
+    }
 
 
 def pose_names() -> list[str]:

@@ -6,9 +6,11 @@ import asyncio
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
 
 from service.errors import CatchAllMiddleware, install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
+from service.openapi import facts, specialise
 from service.routers import act, docs, health, home, infer, model, rollout
 from service.schemas import ErrorResponse
 from service.security import APIKeyMiddleware, BodyLimitMiddleware
@@ -44,6 +46,7 @@ def create_app(settings: Settings | None = None, preloaded: Checkpoint | None = 
         state = ServiceState(settings, checkpoint, metrics)
         state.start()
         app.state.service = state
+        app.openapi_schema = None  # the next /openapi.json is this model's
         try:
             yield
         finally:
@@ -59,6 +62,17 @@ def create_app(settings: Settings | None = None, preloaded: Checkpoint | None = 
         docs_url=None,  # /docs and /redoc come from routers/docs.py, with their files served here, not a CDN
         redoc_url=None,
     )
+
+    def openapi() -> dict:
+        """The schema of the loaded model (the generic one, uncached, while it loads)."""
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+            if app.state.service is None:
+                return schema
+            app.openapi_schema = specialise(schema, facts(app.state.service))
+        return app.openapi_schema
+
+    app.openapi = openapi
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.service = None

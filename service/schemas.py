@@ -6,6 +6,9 @@ caps, finite numbers, which fields go together) live here; the model's dimension
 (`Settings`) are checked by the routers through `deps.check_*`, because they are only known at run time.
 
 Rank convention: a 1-D array is one row and is answered 1-D; a 2-D array is a batch and is answered 2-D.
+
+The JSON Schemas here carry `x-bfm-*` markers for what only the loaded model knows (a row's width, a batch's
+row limit, the backend's names, the reward grammar); `service.openapi` replaces them when it serves the schema.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ HARD_MAX_STEPS = 100_000
 MAX_SPEC_DEPTH = 8  # nesting of reward compositions
 MAX_SPEC_TERMS = 64  # reward terms in one spec, all levels together
 MAX_NAME_LENGTH = 200
+INIT_NAMES = ("default", "random", "fall")  # the backend's named initial states
+MAX_ABS_VALUE = 1e6  # every number of an array: keeps the networks' float32 arithmetic finite
 
 
 def _to_array(value: Any, ranks: tuple[int, ...]) -> np.ndarray:
@@ -45,16 +50,32 @@ def _to_array(value: Any, ranks: tuple[int, ...]) -> np.ndarray:
         raise ValueError(
             f"array of shape {list(array.shape)} is beyond the hard caps ({HARD_MAX_ROWS} x {HARD_MAX_WIDTH})"
         )
-    with np.errstate(over="ignore"):  # beyond float32 range becomes inf, refused just below
-        array = np.ascontiguousarray(array, dtype=np.float32)
     if not np.isfinite(array).all():
-        raise ValueError("contains NaN or infinite values (or numbers beyond float32 range)")
-    return array
+        raise ValueError("contains NaN or infinite values")
+    if np.abs(array).max() > MAX_ABS_VALUE:  # checked before float32 rounding, as the schema's bound reads
+        raise ValueError(f"contains numbers beyond +/-{MAX_ABS_VALUE:g}")
+    return np.ascontiguousarray(array, dtype=np.float32)
 
 
-_NUMBER = {"type": "number"}
-_VECTOR_SCHEMA = {"type": "array", "items": _NUMBER, "minItems": 1, "maxItems": HARD_MAX_WIDTH}
-_MATRIX_SCHEMA = {"type": "array", "items": _VECTOR_SCHEMA, "minItems": 1, "maxItems": HARD_MAX_ROWS}
+_NUMBER = {"type": "number", "minimum": -MAX_ABS_VALUE, "maximum": MAX_ABS_VALUE}
+NOT_NULL = {"not": {"type": "null"}}
+NULL = {"type": "null"}
+
+
+def _row_schema(width: str) -> dict:
+    """One row of `width` numbers: a model dimension (`obs_dim`, `z_dim`, `action_dim`) or `nq`, `nv`."""
+    return {"type": "array", "items": _NUMBER, "minItems": 1, "maxItems": HARD_MAX_WIDTH, "x-bfm-width": width}
+
+
+def _matrix_schema(width: str, rows: str, min_rows: int = 1) -> dict:
+    """Rows of `width` numbers, at most the setting `rows` of them (`max_batch`, `max_samples`, ...)."""
+    return {
+        "type": "array",
+        "items": _row_schema(width),
+        "minItems": min_rows,
+        "maxItems": HARD_MAX_ROWS,
+        "x-bfm-rows": rows,
+    }
 
 
 def _array_type(ranks: tuple[int, ...], schema: dict) -> Any:
@@ -66,11 +87,37 @@ def _array_type(ranks: tuple[int, ...], schema: dict) -> Any:
     ]
 
 
-Vector = _array_type((1,), {**_VECTOR_SCHEMA, "maxItems": HARD_MAX_ROWS})  # one value per row (rewards)
-Row = _array_type((1,), _VECTOR_SCHEMA)  # one observation, z, qpos, ...
-Matrix = _array_type((2,), _MATRIX_SCHEMA)  # a batch of rows
-RowOrMatrix = _array_type((1, 2), {"anyOf": [_VECTOR_SCHEMA, _MATRIX_SCHEMA]})
+def Row(width: str) -> Any:
+    return _array_type((1,), _row_schema(width))
+
+
+def Matrix(width: str, rows: str, min_rows: int = 1) -> Any:
+    return _array_type((2,), _matrix_schema(width, rows, min_rows))
+
+
+def RowOrMatrix(width: str, rows: str = "max_batch") -> Any:
+    return _array_type((1, 2), {"anyOf": [_row_schema(width), _matrix_schema(width, rows)]})
+
+
+RewardValues = _array_type(  # one reward per sample; not all zero (z would have no direction)
+    (1,),
+    {
+        "type": "array",
+        "items": _NUMBER,
+        "minItems": 1,
+        "maxItems": HARD_MAX_ROWS,
+        "x-bfm-rows": "max_samples",
+        "contains": {"not": {"const": 0}},
+    },
+)
 Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME_LENGTH)]
+
+
+def Named(kind: str) -> Any:
+    """A name the backend offers (`poses`, `clips`): the schema lists them, the routers check them."""
+    return Annotated[
+        str, Field(min_length=1, max_length=MAX_NAME_LENGTH), WithJsonSchema({"type": "string", "x-bfm-names": kind})
+    ]
 
 
 def _check_spec_size(spec: Any) -> Any:
@@ -93,17 +140,24 @@ def _check_spec_size(spec: Any) -> Any:
     return {"name": spec} if isinstance(spec, str) else spec
 
 
-RewardSpec = Annotated[
-    str | dict[str, Any],
-    PlainValidator(lambda v: _check_spec_size(v) if isinstance(v, (str, dict)) else _bad_spec(v)),
-    WithJsonSchema(
-        {
-            "description": "a library reward name, {'name': ..., 'params': {...}}, or a composition "
-            "{'combine': 'sum'|'product'|'min'|'max'|'geometric', 'terms': [{'weight': w, ...spec}, ...]}",
-            "anyOf": [{"type": "string", "minLength": 1, "maxLength": MAX_NAME_LENGTH}, {"type": "object"}],
-        }
-    ),
-]
+def _reward_spec(needs: str) -> Any:
+    """A reward spec; `needs` is what the route computes it on: the inference `buffer`, or `features` only."""
+    return Annotated[
+        str | dict[str, Any],
+        PlainValidator(lambda v: _check_spec_size(v) if isinstance(v, (str, dict)) else _bad_spec(v)),
+        WithJsonSchema(
+            {
+                "description": "a library reward name, {'name': ..., 'params': {...}}, or a composition "
+                "{'combine': 'sum'|'product'|'min'|'max'|'geometric', 'terms': [{'weight': w, ...spec}, ...]}",
+                "anyOf": [{"type": "string", "minLength": 1, "maxLength": MAX_NAME_LENGTH}, {"type": "object"}],
+                "x-bfm-reward-spec": needs,
+            }
+        ),
+    ]
+
+
+RewardSpec = _reward_spec("buffer")
+ScoreSpec = _reward_spec("features")
 
 
 def _bad_spec(value: Any) -> Any:
@@ -117,6 +171,32 @@ class Request(BaseModel):
     """Base of every request body: unknown fields are an error (a typo must not be silently ignored)."""
 
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+
+def exactly_one(*groups: tuple[str, ...], required: tuple[str, ...] = (), extra: tuple[dict, ...] = ()) -> dict:
+    """JSON Schema of "give exactly one of the groups' first fields": a `oneOf` whose branch k has group k's
+    first field present and not null, and every field of the other groups absent or null; a group's other fields
+    go with it (and must be given where named in `required`). `extra` adds schemas every body must also match."""
+    fields = [field for group in groups for field in group]
+    branches = []
+    for lead, *companions in groups:
+        needed = [lead, *(f for f in companions if f in required)]
+        others = {f: NULL for f in fields if f != lead and f not in companions}
+        branches.append({"required": needed, "properties": {**{f: NOT_NULL for f in needed}, **others}})
+    return {"allOf": [{"oneOf": branches}, *extra]}
+
+
+# weighted=true contradicts any method but "weighted"
+METHOD_AGREES = {
+    "anyOf": [{"properties": {"weighted": {"const": False}}}, {"properties": {"method": {"enum": [None, "weighted"]}}}]
+}
+# qpos and qvel both one row, or both rows
+SAME_RANK = {
+    "anyOf": [
+        {"properties": {"qpos": {"items": {"type": "number"}}, "qvel": {"items": {"type": "number"}}}},
+        {"properties": {"qpos": {"items": {"type": "array"}}, "qvel": {"items": {"type": "array"}}}},
+    ]
+}
 
 
 def _exactly_one(model: BaseModel, fields: tuple[str, ...]) -> None:
@@ -139,8 +219,8 @@ def _check_method(weighted: bool, method: str | None) -> None:
 
 
 class RewardSamples(Request):
-    next_obs: Matrix = Field(description="(N, obs_dim) observations reached")
-    reward: Vector = Field(description="(N,) reward of each")
+    next_obs: Matrix("obs_dim", "max_samples") = Field(description="(N, obs_dim) observations reached")
+    reward: RewardValues = Field(description="(N,) reward of each")
 
 
 class RewardInference(Request):
@@ -163,6 +243,9 @@ class RewardInference(Request):
 
 
 class InferRewardRequest(RewardInference):
+    model_config = ConfigDict(
+        json_schema_extra=exactly_one(("samples",), ("reward", "num_samples", "seed"), extra=(METHOD_AGREES,))
+    )
     samples: RewardSamples | None = None
     reward: RewardSpec | None = None
 
@@ -175,10 +258,11 @@ class InferRewardRequest(RewardInference):
 
 
 class GoalRequest(Request):
-    pose: Name | None = Field(None, description="a library pose name (GET /model lists them)")
-    qpos: RowOrMatrix | None = Field(None, description="(nq,) or (N, nq) joint positions")
-    qvel: RowOrMatrix | None = Field(None, description="velocities for qpos; zeros if absent")
-    obs: RowOrMatrix | None = Field(None, description="(obs_dim,) or (N, obs_dim) observations")
+    model_config = ConfigDict(json_schema_extra=exactly_one(("pose",), ("qpos", "qvel"), ("obs",), extra=(SAME_RANK,)))
+    pose: Named("poses") | None = Field(None, description="a library pose name (GET /model lists them)")
+    qpos: RowOrMatrix("nq") | None = Field(None, description="(nq,) or (N, nq) joint positions")
+    qvel: RowOrMatrix("nv") | None = Field(None, description="velocities for qpos; zeros if absent")
+    obs: RowOrMatrix("obs_dim") | None = Field(None, description="(obs_dim,) or (N, obs_dim) observations")
 
     @model_validator(mode="after")
     def _one_source(self) -> GoalRequest:
@@ -188,10 +272,15 @@ class GoalRequest(Request):
 
 
 class TrackingRequest(Request):
-    clip: Name | None = Field(None, description="a library clip name (GET /model lists them)")
-    qpos: Matrix | None = Field(None, description="(T, nq) joint positions of a motion, with fps")
+    model_config = ConfigDict(json_schema_extra=exactly_one(("clip",), ("qpos", "fps"), ("obs",), required=("fps",)))
+    clip: Named("clips") | None = Field(None, description="a library clip name (GET /model lists them)")
+    qpos: Matrix("nq", "max_clip_frames", min_rows=2) | None = Field(
+        None, description="(T, nq) joint positions of a motion, with fps"
+    )
     fps: float | None = Field(None, gt=0.0, le=1000.0, description="frame rate of qpos")
-    obs: Matrix | None = Field(None, description="(T, obs_dim) target observations, one per control step")
+    obs: Matrix("obs_dim", "max_clip_frames") | None = Field(
+        None, description="(T, obs_dim) target observations, one per control step"
+    )
 
     @model_validator(mode="after")
     def _one_source(self) -> TrackingRequest:
@@ -214,8 +303,8 @@ class ZResponse(BaseModel):
 
 
 class ActRequest(Request):
-    obs: RowOrMatrix = Field(description="(obs_dim,) or (N, obs_dim)")
-    z: RowOrMatrix = Field(description="(z_dim,) for every row, or (N, z_dim)")
+    obs: RowOrMatrix("obs_dim") = Field(description="(obs_dim,) or (N, obs_dim)")
+    z: RowOrMatrix("z_dim") = Field(description="(z_dim,) for every row, or (N, z_dim)")
     mean: bool = Field(True, description="the policy's mean action; false adds its exploration noise")
 
 
@@ -224,10 +313,10 @@ class ActResponse(BaseModel):
 
 
 class ValueRequest(Request):
-    obs: RowOrMatrix
-    action: RowOrMatrix
-    z_policy: RowOrMatrix = Field(description="the behaviour: one row or one per obs")
-    z_reward: RowOrMatrix = Field(description="the task: one row or one per obs")
+    obs: RowOrMatrix("obs_dim")
+    action: RowOrMatrix("action_dim") = Field(description="one row per obs row")
+    z_policy: RowOrMatrix("z_dim") = Field(description="the behaviour: one row or one per obs")
+    z_reward: RowOrMatrix("z_dim") = Field(description="the task: one row or one per obs")
 
 
 class ValueResponse(BaseModel):
@@ -238,8 +327,8 @@ class StreamFrame(BaseModel):
     """One WS /act/stream message from the client; z is remembered between frames."""
 
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
-    obs: RowOrMatrix
-    z: RowOrMatrix | None = None
+    obs: RowOrMatrix("obs_dim")
+    z: RowOrMatrix("z_dim") | None = None
     mean: bool | None = None
 
 
@@ -247,9 +336,10 @@ class StreamFrame(BaseModel):
 
 
 class InitState(Request):
-    pose: Name | None = None
-    qpos: Row | None = None
-    qvel: Row | None = None
+    model_config = ConfigDict(json_schema_extra=exactly_one(("pose",), ("qpos", "qvel")))
+    pose: Named("poses") | None = None
+    qpos: Row("nq") | None = None
+    qvel: Row("nv") | None = None
 
     @model_validator(mode="after")
     def _one_source(self) -> InitState:
@@ -258,17 +348,45 @@ class InitState(Request):
         return self
 
 
+ONE_ROW = {  # a rollout's goal: (n,) or (1, n)
+    "properties": {
+        name: {"anyOf": [{"items": {"type": "number"}}, {"maxItems": 1}]} for name in ("qpos", "qvel", "obs")
+    }
+}
+
+
+class RolloutGoal(GoalRequest):
+    """A goal of a rollout: one pose, one state or one observation."""
+
+    model_config = ConfigDict(
+        json_schema_extra=exactly_one(("pose",), ("qpos", "qvel"), ("obs",), extra=(SAME_RANK, ONE_ROW))
+    )
+
+
 class RolloutRequest(Request):
-    z: RowOrMatrix | None = Field(None, description="(z_dim,) for every step, or (steps, z_dim) one per step")
+    model_config = ConfigDict(
+        json_schema_extra=exactly_one(("z",), ("reward",), ("goal",), ("tracking",), extra=(METHOD_AGREES,))
+    )
+    z: RowOrMatrix("z_dim", "max_steps") | None = Field(
+        None, description="(z_dim,) for every step, or (steps, z_dim) one per step"
+    )
     reward: RewardSpec | None = Field(None, description="infer z from this reward on the buffer; frames report it")
-    goal: GoalRequest | None = None
+    goal: RolloutGoal | None = None
     tracking: TrackingRequest | None = None
     method: Method | None = Field(None, description="reward inference method (with 'reward')")
     weighted: bool = False
-    score: RewardSpec | None = Field(None, description="a reward to report per frame (default: the task's)")
-    steps: int | None = Field(None, ge=1, le=HARD_MAX_STEPS, description="default: the clip's length or 200")
+    score: ScoreSpec | None = Field(None, description="a reward to report per frame (default: the task's)")
+    steps: int | None = Field(
+        None,
+        ge=1,
+        le=HARD_MAX_STEPS,
+        description="default: the clip's length or 200",
+        json_schema_extra={"x-bfm-maximum": "max_steps"},
+    )
     seed: int | None = Field(None, ge=0, le=2**63 - 1)
-    init: Literal["default", "random", "fall"] | InitState = "default"
+    init: Annotated[Literal[INIT_NAMES], WithJsonSchema({"type": "string", "x-bfm-names": "inits"})] | InitState = (
+        "default"
+    )
     mean: bool = True
     format: Literal["jsonl", "rrd"] = "jsonl"
 

@@ -33,6 +33,16 @@ WALK_SPEED = 1.0  # m/s
 RUN_SPEED = 10.0  # m/s
 
 COMBINES = ("sum", "product", "min", "max", "geometric")
+# What each combine asks of its terms: the weights it takes ("finite" or "positive") and whether every term must
+# be >= 0 on every state (a power of a negative number is not real).
+COMBINE_RULES: dict[str, tuple[str, bool]] = {
+    "sum": ("finite", False),
+    "product": ("positive", True),
+    "min": ("positive", False),
+    "max": ("positive", False),
+    "geometric": ("positive", True),
+}
+MAX_WEIGHT = 1e3  # |weight| at most: 8 nested levels of 64 terms stay finite in float32
 ARM_POSES = ("low", "mid", "high")
 FACES = ("up", "down", "any")
 
@@ -374,12 +384,15 @@ def _parse(spec: Any, where: str) -> Reward:
                 raise ValueError(f"{where}.terms[{i}]: must be a dict, got {term!r}")  # noqa: TRY004 (parse_reward's contract: every bad spec is a ValueError, a 422 in the service)
             term_spec = dict(term)
             weight = term_spec.pop("weight", 1.0)
-            if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight):
-                raise ValueError(f"{where}.terms[{i}]: weight must be a finite number, got {weight!r}")
-            if combine != "sum" and weight <= 0:
+            weights, nonnegative_terms = COMBINE_RULES[combine]
+            if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not abs(weight) <= MAX_WEIGHT:
+                raise ValueError(
+                    f"{where}.terms[{i}]: weight must be a finite number within +/-{MAX_WEIGHT:g}, got {weight!r}"
+                )
+            if weights == "positive" and weight <= 0:
                 raise ValueError(f"{where}.terms[{i}]: {combine} needs weights > 0, got {weight}")
             reward = _parse(term_spec, f"{where}.terms[{i}]")
-            if combine in ("product", "geometric") and reward.range[0] < 0:
+            if nonnegative_terms and reward.range[0] < 0:
                 raise ValueError(
                     f"{where}.terms[{i}]: {combine} needs non-negative terms; this one ranges {reward.range}"
                 )
@@ -391,7 +404,8 @@ def _parse(spec: Any, where: str) -> Reward:
     name = spec.get("name")
     if name not in _LIBRARY:
         raise ValueError(f"{where}: unknown reward name {name!r}; allowed: {reward_names()}")
-    return LibraryReward(name, _parse_params(name, spec.get("params") or {}, where))
+    params = spec.get("params")
+    return LibraryReward(name, _parse_params(name, {} if params is None else params, where))
 
 
 def _parse_params(name: str, params: Any, where: str) -> Any:
@@ -423,3 +437,99 @@ def _parse_params(name: str, params: Any, where: str) -> Any:
     if "high" in merged and merged["high"] is not None and merged["high"] < merged["low"]:
         raise ValueError(f"{where}: {name}.high must be >= low, got low={merged['low']}, high={merged['high']}")
     return cls(**merged)
+
+
+# ---- the spec grammar as JSON Schema ---------------------------------------------------------------------------
+def params_schema(name: str) -> dict[str, Any]:
+    """JSON Schema of the `params` of library reward `name`: what `_parse_params` accepts, but `high >= low`."""
+    properties: dict[str, Any] = {}
+    for key, default in dataclasses.asdict(_LIBRARY[name].params()).items():
+        if key in _CHOICES:
+            properties[key] = {"enum": list(_CHOICES[key])}
+            continue
+        number: dict[str, Any] = {"type": "number"}
+        if key in _POSITIVE:
+            number["exclusiveMinimum"] = 0
+        elif key in _NONNEGATIVE and name != "spin":
+            number["minimum"] = 0
+        properties[key] = {"anyOf": [number, {"type": "null"}]} if default is None else number
+    return {"type": "object", "properties": properties, "additionalProperties": False}
+
+
+_WEIGHTS = {  # the weight a term may carry, by what its composition asks
+    "finite": {"type": "number", "minimum": -MAX_WEIGHT, "maximum": MAX_WEIGHT},
+    "nonnegative": {"type": "number", "minimum": 0, "maximum": MAX_WEIGHT},
+    "positive": {"type": "number", "exclusiveMinimum": 0, "maximum": MAX_WEIGHT},
+}
+
+
+def spec_schema(max_depth: int, ref: Callable[[str], str]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """JSON Schema of the reward specs `parse_reward` accepts, compositions nested down to terms at `max_depth`.
+
+    Returns the root schema and the definitions it refers to (`ref(name)` makes a reference). Nesting is unrolled
+    level by level (no recursive references, which generators cannot follow), and each composition comes in two
+    families: any sign, and never negative (what product and geometric need of their terms). Not expressed: how
+    many terms a spec holds in all, and `high >= low` of the height rewards.
+    """
+    defs: dict[str, dict[str, Any]] = {}
+    for name in _LIBRARY:
+        defs[f"RewardParams_{name}"] = params_schema(name)
+
+    def leaf(name: str, weight: str | None) -> dict[str, Any]:
+        """A library reward as a term carrying `weight` (None: at the top, where a spec has no weight)."""
+        key = f"RewardTerm_{name}_{weight or 'top'}"
+        if key not in defs:
+            params = {"anyOf": [{"$ref": ref(f"RewardParams_{name}")}, {"type": "null"}]}
+            properties = {"name": {"const": name}, "params": params}
+            if weight is not None:
+                properties["weight"] = _WEIGHTS[weight]
+            defs[key] = {
+                "type": "object",
+                "properties": properties,
+                "required": ["name"],
+                "additionalProperties": False,
+            }
+        return {"$ref": ref(key)}
+
+    def terms(depth: int, nonnegative: bool, weight: str) -> dict[str, Any]:
+        """A term at `depth` (leaves, or compositions while they may still have terms)."""
+        options = [
+            leaf(name, weight) for name, entry in sorted(_LIBRARY.items()) if entry.range[0] >= 0 or not nonnegative
+        ]
+        if depth < max_depth:
+            options.append({"$ref": ref(composition(depth, nonnegative, weight))})
+        return {"type": "array", "items": {"anyOf": options}, "minItems": 1}
+
+    def composition(depth: int, nonnegative: bool, weight: str | None) -> str:
+        key = f"RewardComposition_{depth}_{'nonnegative' if nonnegative else 'any'}_{weight or 'top'}"
+        if key in defs:
+            return key
+        defs[key] = {}  # reserved before the recursion below refers to deeper levels only
+        options = []
+        for combine, (weights, nonnegative_terms) in COMBINE_RULES.items():
+            term_weight = "nonnegative" if weights == "finite" and nonnegative else weights
+            properties = {
+                "combine": {"const": combine},
+                "terms": terms(depth + 1, nonnegative or nonnegative_terms, term_weight),
+            }
+            if weight is not None:
+                properties["weight"] = _WEIGHTS[weight]
+            options.append(
+                {
+                    "type": "object",
+                    "properties": properties,
+                    "required": ["combine", "terms"],
+                    "additionalProperties": False,
+                }
+            )
+        defs[key] = {"oneOf": options}
+        return key
+
+    root = {
+        "anyOf": [
+            {"enum": reward_names()},
+            *(leaf(name, None) for name in sorted(_LIBRARY)),
+            {"$ref": ref(composition(0, False, None))},
+        ]
+    }
+    return root, defs

@@ -17,7 +17,7 @@ router = APIRouter(tags=["model"], route_class=WireRoute)
 
 def model_info(state: ServiceState) -> dict:
     model, settings = state.model, state.settings
-    dmc = state.backend.spec()["id"] == "dmc_humanoid"  # the library's poses and clips are dm_control states
+    names = library.offered(state.backend)
     return {
         "obs_dim": model.obs_dim,
         "action_dim": model.action_dim,
@@ -31,10 +31,10 @@ def model_info(state: ServiceState) -> dict:
             "sha256": state.checkpoint_sha256,
         },
         "inference_buffer_size": 0 if state.buffer is None else len(state.buffer),
-        "rewards": sim.reward_names(),
+        "rewards": names["rewards"],
         "reward_details": sim.describe_rewards(),
-        "poses": library.pose_names() if dmc else [],
-        "clips": library.clip_names() if dmc else [],
+        "poses": names["poses"],
+        "clips": names["clips"],
         "limits": {
             "max_batch": settings.max_batch,
             "max_steps": settings.max_steps,

@@ -44,7 +44,7 @@ REFUSALS: dict[str, list[str]] = {
     "/infer/goal": ["`qvel` without one row per `qpos` row", NOT_FINITE],
     "/infer/tracking": [*MOTION, NOT_FINITE],
     "/rollout": [
-        "`steps` beyond the rows of a per-step `z`",
+        "`steps` beyond the rows of a per-step `z`, or beyond the frames of a motion to track",
         "no `steps`, and a per-step `z` or a motion longer than `max_steps` (its default)",
         *REWARD,
         "`score` as `reward`, but for being zero on the buffer",

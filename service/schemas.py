@@ -22,9 +22,10 @@ from pydantic import BaseModel, ConfigDict, Field, PlainSerializer, PlainValidat
 HARD_MAX_ROWS = 1_000_000
 HARD_MAX_WIDTH = 1024
 HARD_MAX_STEPS = 100_000
-MAX_SPEC_DEPTH = 8  # nesting of reward compositions
+MAX_SPEC_DEPTH = 4  # nesting of reward compositions: terms at most 4 levels below the top
 MAX_SPEC_TERMS = 64  # reward terms in one spec, all levels together
 MAX_NAME_LENGTH = 200
+MAX_SEED = 2**53 - 1  # the largest integer every JSON parser reads exactly (a float64 one included)
 INIT_NAMES = ("default", "random", "fall")  # the backend's named initial states
 MAX_ABS_VALUE = 1e6  # every number of an array: keeps the networks' float32 arithmetic finite
 
@@ -230,7 +231,7 @@ class RewardInference(Request):
     method: Method | None = Field(None, description="plain sum, weighted sum, or ridge least squares")
     ridge: float = Field(1e-3, gt=0.0, le=1e6, description="ridge of method='lstsq'")
     num_samples: int | None = Field(None, ge=1, le=HARD_MAX_ROWS, description="random buffer subset size")
-    seed: int | None = Field(None, ge=0, le=2**63 - 1, description="seed of the subset")
+    seed: int | None = Field(None, ge=0, le=MAX_SEED, description="seed of the subset")
 
     @model_validator(mode="after")
     def _method_agrees(self) -> RewardInference:
@@ -383,7 +384,7 @@ class RolloutRequest(Request):
         description="default: the clip's length or 200",
         json_schema_extra={"x-bfm-maximum": "max_steps"},
     )
-    seed: int | None = Field(None, ge=0, le=2**63 - 1)
+    seed: int | None = Field(None, ge=0, le=MAX_SEED)
     init: Annotated[Literal[INIT_NAMES], WithJsonSchema({"type": "string", "x-bfm-names": "inits"})] | InitState = (
         "default"
     )

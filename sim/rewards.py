@@ -505,13 +505,14 @@ def spec_schema(max_depth: int, ref: Callable[[str], str]) -> tuple[dict[str, An
         if key in defs:
             return key
         defs[key] = {}  # reserved before the recursion below refers to deeper levels only
-        options = []
+        # Combines that ask the same of their terms share one alternative (fewer branches for generators).
+        alike: dict[tuple[str, bool], list[str]] = {}
         for combine, (weights, nonnegative_terms) in COMBINE_RULES.items():
             term_weight = "nonnegative" if weights == "finite" and nonnegative else weights
-            properties = {
-                "combine": {"const": combine},
-                "terms": terms(depth + 1, nonnegative or nonnegative_terms, term_weight),
-            }
+            alike.setdefault((term_weight, nonnegative or nonnegative_terms), []).append(combine)
+        options = []
+        for (term_weight, nonnegative_terms), combines in alike.items():
+            properties = {"combine": {"enum": combines}, "terms": terms(depth + 1, nonnegative_terms, term_weight)}
             if weight is not None:
                 properties["weight"] = _WEIGHTS[weight]
             options.append(

@@ -76,8 +76,10 @@ def test_nan_and_infinity_are_refused_in_json_and_msgpack(client):
     obs[3] = np.inf
     answer = post_msgpack(client, "/act", {"obs": obs, "z": np.ones(16, np.float32)})
     assert answer.status_code == 422 and "NaN or infinite" in answer.json()["detail"]
-    big = client.post("/act", content=b'{"obs": [1e39], "z": [1.0]}', headers={"content-type": "application/json"})
-    assert big.status_code == 422 and "float32" in big.json()["detail"]
+    for huge in (b"1e39", b"1000000.1"):  # beyond float32, and beyond the schema's +/-1e6 (which keeps F finite)
+        body = b'{"obs": [' + huge + b'], "z": [1.0]}'
+        big = client.post("/act", content=body, headers={"content-type": "application/json"})
+        assert big.status_code == 422 and "beyond +/-1e+06" in big.json()["detail"], big.text
 
 
 def test_undecodable_bodies_are_400(client):

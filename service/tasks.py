@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import sim
 from service import library
 from service.deps import check_rows, check_width, to_numpy
 from service.errors import bad_input
@@ -45,7 +46,22 @@ def reward_from_samples(state: ServiceState, samples: RewardSamples, how: Reward
     return InferredZ(to_numpy(z), how.resolved_method, len(next_obs), "samples")
 
 
-def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> InferredZ:
+@dataclass(frozen=True)
+class BufferTask:
+    """A reward to relabel the buffer with, as parsed and checked, and its z-cache key."""
+
+    reward: sim.Reward
+    how: RewardInference
+    num_samples: int  # buffer states used
+    key: tuple
+
+    @property
+    def method(self) -> str:
+        return self.how.resolved_method
+
+
+def buffer_task(state: ServiceState, spec: dict, how: RewardInference) -> BufferTask:
+    """Parse and check; cheap (no relabelling), so the event loop may look the answer up in the cache."""
     reward_fn = library.reward(spec, state.backend)
     buffer = state.buffer
     if buffer is None:
@@ -63,16 +79,33 @@ def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> I
         n,
         (how.seed or 0) if n < len(buffer) else None,
     )
+    return BufferTask(reward_fn, how, n, key)
+
+
+def cached_reward(state: ServiceState, task: BufferTask) -> InferredZ | None:
+    """The cached answer to `task`, if any (no relabelling: fine on the event loop)."""
+    return state.z_cache.get(task.key)
+
+
+def reward_on_buffer(state: ServiceState, task: BufferTask) -> InferredZ:
+    """z of `task`: from the cache, or relabelled (on the compute thread) and cached."""
+    buffer, how = state.buffer, task.how
 
     def infer() -> InferredZ:
         try:
-            z, used = buffer.infer(reward_fn, method, ridge=how.ridge, num_samples=n, seed=how.seed)
+            z, used = buffer.infer(
+                task.reward, task.method, ridge=how.ridge, num_samples=task.num_samples, seed=how.seed
+            )
         except ValueError as error:
             raise bad_input(str(error)) from None
         z.setflags(write=False)  # cached: shared by every later answer
-        return InferredZ(z, method, used, "buffer")
+        return InferredZ(z, task.method, used, "buffer")
 
-    return state.z_cache.get_or_compute(key, infer)
+    return state.z_cache.get_or_compute(task.key, infer)
+
+
+def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> InferredZ:
+    return reward_on_buffer(state, buffer_task(state, spec, how))
 
 
 def goal(state: ServiceState, request: GoalRequest) -> InferredZ:

@@ -26,6 +26,16 @@ class ZCache:
     def __len__(self) -> int:
         return len(self._entries)
 
+    def get(self, key: Hashable) -> object | None:
+        """The cached answer (counted as a hit), or None (not counted: `get_or_compute` counts the miss)."""
+        with self._lock:
+            if key not in self._entries:
+                return None
+            self._entries.move_to_end(key)
+            value = self._entries[key]
+        self.on_lookup(True)
+        return value
+
     def get_or_compute(self, key: Hashable, compute: Callable[[], T]) -> T:
         """The cached answer for `key`, or `compute()` stored under it (computed outside the lock)."""
         with self._lock:

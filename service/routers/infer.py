@@ -27,7 +27,9 @@ async def infer_reward(request: Request, body: InferRewardRequest, state: State)
     if body.samples is not None:
         inferred = await state.run(tasks.reward_from_samples, state, body.samples, body)
     else:
-        inferred = await state.run(tasks.reward_from_spec, state, body.reward, body)
+        task = tasks.buffer_task(state, body.reward, body)
+        # A hit is answered here, on the event loop: no hop to the compute thread, no wait behind its queue.
+        inferred = tasks.cached_reward(state, task) or await state.run(tasks.reward_on_buffer, state, task)
     return _answer(request, inferred)
 
 

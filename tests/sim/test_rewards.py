@@ -179,3 +179,59 @@ def test_env_features_match_extracted(pd_env):
     batch = sim.extract_features(pd_env, qpos[None], qvel[None], pd_env.ctrl[None])
     for key, value in sim.features_to_arrays(live).items():
         np.testing.assert_allclose(value, sim.features_to_arrays(batch)[key], atol=1e-12, err_msg=key)
+
+
+def _nested(depth: int) -> dict:
+    spec: dict = {"name": "stand"}
+    for _ in range(depth):
+        spec = {"combine": "max", "terms": [spec, {"name": "walk", "weight": 0.5}]}
+    return spec
+
+
+GRAMMAR_CASES = [  # (spec, valid): the parser and the JSON Schema grammar must agree on each
+    ("walk", True),
+    ({"name": "move", "params": {"speed": 1, "angle": -90}}, True),
+    ({"name": "head_height", "params": {"high": None, "margin": 0.1}}, True),
+    ({"combine": "product", "terms": [{"name": "stand"}, {"weight": 0.5, "name": "raise_arms"}]}, True),
+    ({"combine": "sum", "terms": [{"weight": -2, "name": "walk"}, {"weight": 1000, "name": "run"}]}, True),
+    ({"combine": "geometric", "terms": [{"combine": "sum", "terms": [{"name": "walk", "weight": 2}]}]}, True),
+    (_nested(4), True),
+    ({"combine": "product", "terms": [{"combine": "sum", "terms": [{"name": "walk", "weight": -1}]}]}, False),
+    ({"combine": "min", "terms": [{"name": "walk", "weight": 0}]}, False),
+    ({"combine": "sum", "terms": [{"name": "walk", "weight": 1001}]}, False),
+    ({"combine": "mean", "terms": [{"name": "walk"}]}, False),
+    ({"combine": "sum", "terms": []}, False),
+    ({"name": "move", "params": {"speed": -1}}, False),
+    ({"name": "spin", "params": {"speed": -1}}, True),
+    ({"name": "raise_arms", "params": {"left": "up"}}, False),
+    ({"name": "stand", "params": {"speed": 1}}, False),
+    ({"name": "stand", "params": 0}, False),
+    ({"name": "stand", "weight": 2}, False),
+    ({"name": "fly"}, False),
+]
+
+
+@pytest.mark.parametrize(("spec", "valid"), GRAMMAR_CASES)
+def test_the_json_schema_grammar_agrees_with_the_parser(spec, valid):
+    import jsonschema
+
+    from sim import rewards
+
+    root, defs = rewards.spec_schema(4, lambda name: f"#/$defs/{name}")
+    validator = jsonschema.Draft202012Validator({**root, "$defs": defs})
+    assert validator.is_valid(spec) == valid
+    if valid:
+        rewards.parse_reward({"name": spec} if isinstance(spec, str) else spec)
+    else:
+        with pytest.raises(ValueError):
+            rewards.parse_reward({"name": spec} if isinstance(spec, str) else spec)
+
+
+def test_the_grammar_stops_at_its_depth():
+    import jsonschema
+
+    from sim import rewards
+
+    root, defs = rewards.spec_schema(4, lambda name: f"#/$defs/{name}")
+    validator = jsonschema.Draft202012Validator({**root, "$defs": defs})
+    assert validator.is_valid(_nested(4)) and not validator.is_valid(_nested(5))

@@ -183,7 +183,7 @@ def exactly_one(*groups: tuple[str, ...], required: tuple[str, ...] = (), extra:
     for lead, *companions in groups:
         needed = [lead, *(f for f in companions if f in required)]
         others = {f: NULL for f in fields if f != lead and f not in companions}
-        branches.append({"required": needed, "properties": {**{f: NOT_NULL for f in needed}, **others}})
+        branches.append({"required": needed, "properties": {**dict.fromkeys(needed, NOT_NULL), **others}})
     return {"allOf": [{"oneOf": branches}, *extra]}
 
 

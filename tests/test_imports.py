@@ -64,7 +64,7 @@ def test_no_import_cycles(graph, package):
 
     def visit(module: str) -> None:
         if module in path:
-            raise AssertionError(f"import cycle: {' -> '.join(path[path.index(module) :] + [module])}")
+            raise AssertionError(f"import cycle: {' -> '.join([*path[path.index(module) :], module])}")
         if module in done:
             return
         path.append(module)

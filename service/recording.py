@@ -2,6 +2,9 @@
 
 Built columnar: every time series goes in with one `send_columns` call over the whole rollout (one chunk per
 entity), the static MjModel geometry once per file, on a `step` sequence timeline and a `sim_time` one.
+The blueprint frames the body: its 3D view starts looking at the body's first frame from a couple of body sizes
+away and tracks an entity under the root body (any backend's: the first free-joint body), so the body stays in
+view as it moves; the floor is drawn under the ground the rollout covers, not as MuJoCo's plane size.
 
 Threads: rerun-sdk 0.41 starts two OS threads per RecordingStream and frees them only when a dropped stream is
 cleaned up as orphaned; `send_blueprint` makes a new blueprint stream per call and never frees it. So the
@@ -26,9 +29,45 @@ import rerun.blueprint as rrb
 import rerun_bindings
 from rerun.recording_stream import RecordingStream
 
+from sim import bodies
+
 APPLICATION_ID = "bfm_rollout"
-FLOOR_HALF_SIZE = 10.0  # m, for an infinite MuJoCo plane (size 0)
+FLOOR_MARGIN = 2.0  # m of floor around the ground the body covers in the rollout
 FLOOR_THICKNESS = 0.01  # m
+FLOOR_COLOR = [90, 110, 130, 255]
+# The eye looks at the body's centre from the front-left, a little above, from VIEW_DISTANCE body sizes away
+# (rerun's 3D view has a 55 degree vertical field of view: the body then fills about half the view's height).
+VIEW_DIRECTION = np.array([1.0, 0.6, 0.35]) / np.linalg.norm([1.0, 0.6, 0.35])
+VIEW_DISTANCE = 1.9  # body sizes
+MIN_BODY_SIZE = 1.0  # m: a body lying flat or curled up is framed as if it were this large
+# rerun 0.41's 3D view, on starting to track an entity, looks at the centre of that entity's own bounding box
+# and moves the eye to 1.5 x the box's half diagonal, keeping the direction it looked from.
+RERUN_TRACKING_DISTANCE = 1.5
+VIEW_TARGET = "view_target"  # the tracked entity, a child of the root body: two points no one sees
+
+
+@dataclass(frozen=True)
+class Framing:
+    """Where the 3D view starts, from the first frame: the eye at `eye` looks at the body's centre `target`;
+    `anchor` (2, 3), in the root body's frame, spans the box that rerun's tracking centres on and sizes its
+    distance from, so that the eye stays where it started relative to the root body as the body moves."""
+
+    target: np.ndarray
+    eye: np.ndarray
+    anchor: np.ndarray
+
+    @classmethod
+    def of(cls, xpos: np.ndarray, root_pos: np.ndarray, root_quat: np.ndarray) -> Framing:
+        """From one frame's body positions (nbody - 1, 3) and the root body's pose."""
+        low, high = xpos.min(axis=0), xpos.max(axis=0)
+        target = (low + high) / 2
+        distance = VIEW_DISTANCE * max(float(np.max(high - low)), MIN_BODY_SIZE)
+        inverse = root_quat * [1, -1, -1, -1]
+        centre = _rotate(inverse, target - root_pos)  # in the root body's frame
+        half_diagonal = distance / RERUN_TRACKING_DISTANCE * np.ones(3) / np.sqrt(3)
+        return cls(
+            target, target + distance * VIEW_DIRECTION, np.stack([centre - half_diagonal, centre + half_diagonal])
+        )
 
 
 @dataclass
@@ -60,11 +99,33 @@ class Recorder:
         self.control_dt = control_dt
         self.body_names = [model.body(i).name for i in range(model.nbody)]
         self.actuator_names = actuator_names or [model.actuator(i).name for i in range(model.nu)]
-        self._scratch = mujoco.MjData(model)
+        self.root = bodies.root_body(model)
+        self.geoms = bodies.geoms(model)
         self._lock = threading.Lock()
-        self._blueprint = rrb.Blueprint(
+        self._blueprint_stream: RecordingStream | None = None  # created on first use, kept until close()
+
+    def entity(self, body: int) -> str:
+        """The entity path of a body (its transform; its geoms are its children)."""
+        return "world" if body == 0 else f"world/{self.body_names[body]}"
+
+    def framing(self, xpos: np.ndarray, xquat: np.ndarray) -> Framing:
+        """The 3D view's start for a rollout with body poses `xpos` (T, nbody - 1, 3), `xquat` (T, nbody - 1, 4)."""
+        return Framing.of(xpos[0], xpos[0, self.root - 1], xquat[0, self.root - 1])
+
+    def blueprint(self, framing: Framing) -> rrb.Blueprint:
+        """The layout: the 3D view starts on the body and follows the root body; plots and the task beside."""
+        return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Spatial3DView(origin="world", name="humanoid"),
+                rrb.Spatial3DView(
+                    origin="world",
+                    name="humanoid",
+                    eye_controls=rrb.EyeControls3D(
+                        position=framing.eye,
+                        look_target=framing.target,
+                        eye_up=[0.0, 0.0, 1.0],
+                        tracking_entity=f"/{self.entity(self.root)}/{VIEW_TARGET}",
+                    ),
+                ),
                 rrb.Vertical(
                     rrb.TimeSeriesView(origin="reward", name="reward"),
                     rrb.TimeSeriesView(origin="actions", name="actions"),
@@ -72,9 +133,11 @@ class Recorder:
                 ),
                 column_shares=[3, 2],
             ),
+            rrb.TimePanel(
+                state="collapsed", timeline="step", fps=1 / self.control_dt, play_state="playing", loop_mode="all"
+            ),
             collapse_panels=True,
         )
-        self._blueprint_stream: RecordingStream | None = None  # created on first use, kept until close()
 
     def close(self) -> None:
         with self._lock:
@@ -85,7 +148,8 @@ class Recorder:
 
     def build(self, trajectory: Trajectory) -> bytes:
         """The .rrd file of one rollout."""
-        xpos, xquat = self._body_poses(trajectory.qpos)  # computed outside the lock: pure numpy/MuJoCo
+        xpos, xquat = bodies.BodyPoses(self.model).many(trajectory.qpos)  # outside the lock: its own MjData
+        framing = self.framing(xpos, xquat)
         with self._lock:
             recording = RecordingStream(
                 APPLICATION_ID,
@@ -96,9 +160,12 @@ class Recorder:
             stream = recording.binary_stream()
             try:
                 rerun_bindings.send_blueprint(
-                    self._blueprint_storage(), make_active=True, make_default=True, recording=recording.to_native()
+                    self._blueprint_storage(self.blueprint(framing)),
+                    make_active=True,
+                    make_default=True,
+                    recording=recording.to_native(),
                 )
-                self._log_static(recording, trajectory)
+                self._log_static(recording, trajectory, xpos, framing)
                 self._log_series(recording, trajectory, xpos, xquat)
                 data = bytes(stream.read(flush=True))
             finally:
@@ -108,7 +175,7 @@ class Recorder:
                 rerun_bindings.flush_and_cleanup_orphaned_recordings()
         return data
 
-    def _blueprint_storage(self):
+    def _blueprint_storage(self, blueprint: rrb.Blueprint):
         if self._blueprint_stream is None:
             self._blueprint_stream = RecordingStream._from_native(
                 rerun_bindings.new_blueprint(
@@ -117,66 +184,36 @@ class Recorder:
             )
         storage = rerun_bindings.memory_recording(self._blueprint_stream.to_native())
         self._blueprint_stream.set_time("blueprint", sequence=0)
-        self._blueprint._log_to_stream(self._blueprint_stream)  # as Blueprint.save does, into this sink
+        blueprint._log_to_stream(self._blueprint_stream)  # as Blueprint.save does, into this sink
         return storage
 
-    def _body_poses(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        m, d = self.model, self._scratch
-        xpos = np.empty((len(qpos), m.nbody, 3))
-        xquat = np.empty((len(qpos), m.nbody, 4))
-        with self._lock:  # the scratch MjData is shared
-            for t, q in enumerate(qpos):
-                d.qpos[:] = q
-                mujoco.mj_kinematics(m, d)
-                xpos[t], xquat[t] = d.xpos, d.xquat
-        return xpos, xquat
-
-    def _log_static(self, recording: RecordingStream, trajectory: Trajectory) -> None:
-        m = self.model
+    def _log_static(
+        self, recording: RecordingStream, trajectory: Trajectory, xpos: np.ndarray, framing: Framing
+    ) -> None:
         recording.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for g in range(m.ngeom):
-            body = m.geom_bodyid[g]
-            path = f"world/{self.body_names[body]}/geom_{m.geom(g).name or g}" if body else f"world/geom_{g}"
-            shape = self._geom_archetype(g)
+        anchor = rr.Points3D(framing.anchor, radii=[0.0], colors=[[0, 0, 0, 0]])
+        recording.log(f"{self.entity(self.root)}/{VIEW_TARGET}", anchor, static=True)
+        ground = xpos[:, self.root - 1, :2]  # where the body went: the floor covers that, not MuJoCo's plane size
+        for geom in self.geoms:
+            shape = self._floor(geom, ground) if geom.kind == "plane" else _archetype(geom)
             if shape is not None:
-                recording.log(path, shape, static=True)
+                recording.log(f"{self.entity(geom.body)}/geom_{geom.name}", shape, static=True)
         recording.log("actions", rr.SeriesLines(names=self.actuator_names), static=True)
         task = json.dumps(trajectory.task, indent=2, default=str)
         summary = json.dumps(trajectory.summary, indent=2)
         text = f"# Rollout task\n\n```json\n{task}\n```\n\n## Summary\n\n```json\n{summary}\n```\n"
         recording.log("task", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
 
-    def _geom_archetype(self, g: int):
-        m = self.model
-        rgba = m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 else m.geom_rgba[g]
-        color = (np.clip(rgba, 0, 1) * 255).astype(np.uint8)
-        pos, quat, size = m.geom_pos[g], m.geom_quat[g], m.geom_size[g]
-        kind = m.geom_type[g]
-        if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            # MuJoCo's capsule is centred on its frame; rerun's starts at the origin and runs along +z.
-            start = pos - _rotate(quat, np.array([0.0, 0.0, size[1]]))
-            return rr.Capsules3D(
-                lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[_xyzw(quat)], colors=[color]
-            )
-        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-            return rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], centers=[pos], colors=[color], fill_mode="solid")
-        if kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-            return rr.Ellipsoids3D(
-                half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[color], fill_mode="solid"
-            )
-        if kind == mujoco.mjtGeom.mjGEOM_BOX:
-            return rr.Boxes3D(
-                half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[color], fill_mode="solid"
-            )
-        if kind == mujoco.mjtGeom.mjGEOM_PLANE:
-            half = [size[0] or FLOOR_HALF_SIZE, size[1] or FLOOR_HALF_SIZE, FLOOR_THICKNESS / 2]
-            return rr.Boxes3D(
-                half_sizes=[half],
-                centers=[pos - [0, 0, FLOOR_THICKNESS / 2]],
-                colors=[[90, 110, 130, 255]],
-                fill_mode="solid",
-            )
-        return None  # meshes and others: the suite humanoid has none
+    @staticmethod
+    def _floor(geom: bodies.Geom, ground: np.ndarray) -> rr.Boxes3D:
+        low, high = ground.min(axis=0) - FLOOR_MARGIN, ground.max(axis=0) + FLOOR_MARGIN
+        centre = [*((low + high) / 2), geom.pos[2] - FLOOR_THICKNESS / 2]
+        return rr.Boxes3D(
+            half_sizes=[[*((high - low) / 2), FLOOR_THICKNESS / 2]],
+            centers=[centre],
+            colors=[FLOOR_COLOR],
+            fill_mode="solid",
+        )
 
     def _log_series(
         self, recording: RecordingStream, trajectory: Trajectory, xpos: np.ndarray, xquat: np.ndarray
@@ -188,9 +225,9 @@ class Recorder:
         ]
         for body in range(1, self.model.nbody):
             rr.send_columns(
-                f"world/{self.body_names[body]}",
+                self.entity(body),
                 indexes=indexes,
-                columns=rr.Transform3D.columns(translation=xpos[:, body], quaternion=_xyzw(xquat[:, body])),
+                columns=rr.Transform3D.columns(translation=xpos[:, body - 1], quaternion=_xyzw(xquat[:, body - 1])),
                 recording=recording,
             )
         actions = np.asarray(trajectory.action, dtype=np.float64)
@@ -211,3 +248,40 @@ class Recorder:
                 columns=rr.Scalars.columns(scalars=np.cumsum(reward)),
                 recording=recording,
             )
+
+
+def _archetype(geom: bodies.Geom):
+    """The rerun shape of a body geom, in its body's frame (None for planes: the floor is drawn apart)."""
+    color = (geom.rgba * 255).astype(np.uint8)
+    pos, quat, size = geom.pos, geom.quat, geom.size
+    if geom.kind == "capsule":
+        # MuJoCo's capsule is centred on its frame; rerun's starts at the origin and runs along +z.
+        start = pos - _rotate(quat, np.array([0.0, 0.0, size[1]]))
+        return rr.Capsules3D(
+            lengths=[2 * size[1]],
+            radii=[size[0]],
+            translations=[start],
+            quaternions=[_xyzw(quat)],
+            colors=[color],
+            fill_mode="solid",
+        )
+    if geom.kind == "sphere":
+        return rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], centers=[pos], colors=[color], fill_mode="solid")
+    if geom.kind == "ellipsoid":
+        return rr.Ellipsoids3D(
+            half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[color], fill_mode="solid"
+        )
+    if geom.kind == "box":
+        return rr.Boxes3D(
+            half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=[color], fill_mode="solid"
+        )
+    if geom.kind == "cylinder":  # centred on its frame along z, as MuJoCo's
+        return rr.Cylinders3D(
+            lengths=[2 * size[1]],
+            radii=[size[0]],
+            centers=[pos],
+            quaternions=[_xyzw(quat)],
+            colors=[color],
+            fill_mode="solid",
+        )
+    return None

@@ -390,6 +390,10 @@ class RolloutRequest(Request):
     )
     mean: bool = True
     format: Literal["jsonl", "rrd"] = "jsonl"
+    bodies: bool = Field(
+        False,
+        description="frames also carry body_pos and body_quat, rows in GET /model/bodies order (a .rrd has them anyway)",
+    )
 
     @model_validator(mode="after")
     def _one_task(self) -> RolloutRequest:
@@ -409,6 +413,8 @@ class RolloutFrame(BaseModel):
     qpos: list[float]
     action: list[float]
     reward: float | None = None
+    body_pos: list[list[float]] | None = Field(None, description="with 'bodies': world position of each body")
+    body_quat: list[list[float]] | None = Field(None, description="with 'bodies': world orientation, w x y z")
 
 
 class RolloutSummary(BaseModel):
@@ -445,6 +451,31 @@ class ModelInfo(BaseModel):
     poses: list[str]
     clips: list[str]
     limits: dict[str, int | float]
+
+
+class BodyInfo(BaseModel):
+    name: str
+    parent: str | None = Field(description="None: attached to the world")
+
+
+class GeomInfo(BaseModel):
+    name: str
+    body: str | None = Field(description="the body it moves with; None: fixed to the world (the floor)")
+    type: Literal["plane", "sphere", "capsule", "ellipsoid", "cylinder", "box"]
+    size: list[float] = Field(
+        description="MuJoCo's: radius (sphere); radius, half length along z (capsule, cylinder); "
+        "half sizes (box, ellipsoid, plane; 0 for an infinite plane)"
+    )
+    pos: list[float] = Field(description="in its body's frame, metres")
+    quat: list[float] = Field(description="in its body's frame, w x y z")
+    rgba: list[float] = Field(description="in [0, 1]")
+
+
+class BodiesInfo(BaseModel):
+    up: list[float] = Field(description="the world's up axis")
+    root: str = Field(description="the body the humanoid hangs from (its free joint)")
+    bodies: list[BodyInfo] = Field(description="every body but the world, in the order of a frame's body_pos")
+    geoms: list[GeomInfo]
 
 
 class ErrorResponse(BaseModel):

@@ -1,4 +1,4 @@
-"""What this server serves: dimensions, backend, checkpoint identity, and the names on offer."""
+"""What this server serves: dimensions, backend, checkpoint identity, the names on offer, and the body's shape."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ from fastapi import APIRouter, Depends, Request
 
 import sim
 from service import library
-from service.schemas import ModelInfo
+from service.schemas import BodiesInfo, ModelInfo
 from service.state import ServiceState, get_state
 from service.wire import WireRoute, respond
+from sim import bodies
 
 router = APIRouter(tags=["model"], route_class=WireRoute)
 
@@ -49,3 +50,38 @@ def model_info(state: ServiceState) -> dict:
 @router.get("/model", response_model=ModelInfo, summary="Dimensions, backend, checkpoint and names on offer")
 async def get_model(request: Request, state: Annotated[ServiceState, Depends(get_state)]):
     return respond(request, model_info(state))
+
+
+def bodies_info(state: ServiceState) -> dict:
+    """The backend's bodies and geoms from its MjModel: enough to draw a frame's body_pos and body_quat."""
+    model = state.backend.model
+
+    def name(body: int) -> str | None:
+        return None if body == 0 else model.body(body).name
+
+    return {
+        "up": [0.0, 0.0, 1.0],
+        "root": name(bodies.root_body(model)),
+        "bodies": [{"name": name(b), "parent": name(model.body_parentid[b])} for b in range(1, model.nbody)],
+        "geoms": [
+            {
+                "name": geom.name,
+                "body": name(geom.body),
+                "type": geom.kind,
+                "size": geom.size.tolist(),
+                "pos": geom.pos.tolist(),
+                "quat": geom.quat.tolist(),
+                "rgba": geom.rgba.tolist(),
+            }
+            for geom in bodies.geoms(model)
+        ],
+    }
+
+
+@router.get(
+    "/model/bodies",
+    response_model=BodiesInfo,
+    summary="The humanoid's bodies and geoms, to draw the body poses of rollout frames asked with 'bodies'",
+)
+async def get_bodies(request: Request, state: Annotated[ServiceState, Depends(get_state)]):
+    return respond(request, bodies_info(state))

@@ -22,6 +22,7 @@ from service.rollouts import FrameChannel, RolloutPlan, TrajectoryRecorder, simu
 from service.schemas import RewardInference, RolloutRequest
 from service.state import ServiceState, get_state
 from service.wire import WireRoute, wants_msgpack
+from sim.bodies import BodyPoses
 
 log = logging.getLogger("service")
 router = APIRouter(tags=["rollout"], route_class=WireRoute)
@@ -118,19 +119,23 @@ def _failed(error: Exception) -> dict:
     }
 
 
-def _streamed(request: Request, state: ServiceState, plan: RolloutPlan) -> StreamingResponse:
+def _streamed(request: Request, state: ServiceState, plan: RolloutPlan, with_bodies: bool) -> StreamingResponse:
     msgpack = wants_msgpack(request)
     encode = codec.packb if msgpack else (lambda item: json.dumps(codec.to_jsonable(item)).encode() + b"\n")
     channel = FrameChannel(asyncio.get_running_loop())
     dt = state.backend.control_dt
 
-    def sink(step: int, qpos: np.ndarray, action: np.ndarray, reward: float | None) -> bool:
-        frame = {"type": "frame", "step": step, "time": (step + 1) * dt, "qpos": qpos, "action": action}
-        if reward is not None:
-            frame["reward"] = reward
-        return channel.put((encode(frame), False))  # encoded here, on the worker, not on the event loop
-
     def job(backend: Any) -> None:
+        poses = BodyPoses(backend.model) if with_bodies else None  # this rollout's own scratch MjData
+
+        def sink(step: int, qpos: np.ndarray, action: np.ndarray, reward: float | None) -> bool:
+            frame = {"type": "frame", "step": step, "time": (step + 1) * dt, "qpos": qpos, "action": action}
+            if reward is not None:
+                frame["reward"] = reward
+            if poses is not None:
+                frame["body_pos"], frame["body_quat"] = poses(qpos)
+            return channel.put((encode(frame), False))  # encoded here, on the worker, not on the event loop
+
         try:
             summary = _finish(state, simulate(state.model, backend, plan, sink, channel.cancelled))
         except Exception as error:  # noqa: BLE001 (a bug: still end the stream cleanly)
@@ -204,4 +209,4 @@ async def rollout(request: Request, body: RolloutRequest, state: State):
     plan = await state.run(plan_rollout, state, body)
     if body.format == "rrd":
         return await _recorded(request, state, plan)
-    return _streamed(request, state, plan)
+    return _streamed(request, state, plan, body.bodies)

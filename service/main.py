@@ -11,7 +11,7 @@ from fastapi.openapi.utils import get_openapi
 from service.errors import CatchAllMiddleware, install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
 from service.openapi import facts, specialise
-from service.routers import act, docs, health, home, infer, model, rollout
+from service.routers import act, docs, health, home, infer, model, playground, rollout
 from service.schemas import ErrorResponse
 from service.security import APIKeyMiddleware, BodyLimitMiddleware
 from service.settings import Settings, get_settings
@@ -77,8 +77,10 @@ def create_app(settings: Settings | None = None, preloaded: Checkpoint | None = 
     app.state.metrics = metrics
     app.state.service = None
     install_error_handlers(app)
-    for router in (home.router, docs.router, health.router, model.router, infer.router, act.router, rollout.router):
+    routers = (home.router, docs.router, health.router, model.router, infer.router, act.router, rollout.router)
+    for router in (*routers, playground.router):
         app.include_router(router)
+    playground.mount(app)
     app.add_middleware(CatchAllMiddleware)  # innermost: errors become 500s before metrics count them
     if settings.api_key is not None:
         app.add_middleware(APIKeyMiddleware, api_key=settings.api_key.get_secret_value())

@@ -1,4 +1,5 @@
-"""Request-level safety: the optional API key (constant-time, every route but health) and the body size cap."""
+"""Request-level safety: the optional API key (constant-time, every route but health and the page's files) and
+the body size cap."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 HEADER = b"x-api-key"
 OPEN_PATHS = frozenset({"/healthz", "/readyz"})
+OPEN_PAGES = ("/playground", "/playground/")  # the page's static files: public code, no data (its calls need the key)
 POLICY_VIOLATION = 1008  # WebSocket close code
 
 
@@ -30,7 +32,9 @@ class APIKeyMiddleware:
         return hmac.compare_digest(given, self.key)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] not in ("http", "websocket") or scope["path"] in OPEN_PATHS or self._allowed(scope):
+        path = scope.get("path", "")
+        public = path in OPEN_PATHS or path == OPEN_PAGES[0] or path.startswith(OPEN_PAGES[1])
+        if scope["type"] not in ("http", "websocket") or public or self._allowed(scope):
             await self.app(scope, receive, send)
             return
         if scope["type"] == "websocket":

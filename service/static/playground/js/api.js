@@ -1,0 +1,84 @@
+// The service's HTTP API as the page uses it: JSON calls, the streamed rollout, the .rrd download.
+// Every failure is an ApiError carrying the server's own message (its `detail`), never a blank page.
+
+const KEY = "bfm-api-key";
+
+export class ApiError extends Error {
+  constructor(status, message) {
+    super(message);
+    this.status = status;
+  }
+}
+
+export function setApiKey(key) {
+  if (key) sessionStorage.setItem(KEY, key);
+  else sessionStorage.removeItem(KEY);
+}
+
+function url(path) {
+  return new URL(`../${path}`, location.href); // the page lives at /playground/, the API at /
+}
+
+function headers(json) {
+  const out = json ? { "content-type": "application/json" } : {};
+  const key = sessionStorage.getItem(KEY);
+  if (key) out["X-API-Key"] = key;
+  return out;
+}
+
+async function failure(response) {
+  let detail = response.statusText;
+  try {
+    const body = await response.json();
+    if (body.detail !== undefined) detail = typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail);
+  } catch {
+    // not JSON: keep the status text
+  }
+  return new ApiError(response.status, `${response.status}: ${detail}`);
+}
+
+async function send(path, body, signal) {
+  let response;
+  try {
+    response = await fetch(url(path), body === undefined
+      ? { headers: headers(false), signal }
+      : { method: "POST", headers: headers(true), body: JSON.stringify(body), signal });
+  } catch (error) {
+    if (error.name === "AbortError") throw error;
+    throw new ApiError(0, `the server did not answer (${error.message})`);
+  }
+  if (!response.ok) throw await failure(response);
+  return response;
+}
+
+export async function getJSON(path) {
+  return (await send(path)).json();
+}
+
+export async function postForBlob(path, body) {
+  return (await send(path, body)).blob();
+}
+
+// POST /rollout as JSON Lines: `onFrame(frame)` for each frame as it arrives; resolves to the summary line.
+export async function streamRollout(body, onFrame, signal) {
+  const response = await send("rollout", body, signal);
+  const reader = response.body.pipeThrough(new TextDecoderStream()).getReader();
+  let pending = "";
+  let summary = null;
+  const take = (line) => {
+    if (!line.trim()) return;
+    const item = JSON.parse(line);
+    if (item.type === "frame") onFrame(item);
+    else summary = item;
+  };
+  for (;;) {
+    const { value, done } = await reader.read();
+    if (done) break;
+    const lines = (pending + value).split("\n");
+    pending = lines.pop();
+    lines.forEach(take);
+  }
+  take(pending);
+  if (summary === null) throw new ApiError(0, "the rollout stream ended without its summary line");
+  return summary;
+}

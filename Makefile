@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup serve test bench
+.PHONY: setup serve test bench chromium
 setup: $(VENV)/.installed
 
 # torch==2.13.0 first: it is the CPU build pip finds locally; the project itself only asks for torch>=2.3.
@@ -18,10 +18,18 @@ serve: setup
 	$(PY) -m service
 
 # Lint and format checks first: a finding fails `make test` before the (slower) tests run.
-test: setup
+test: setup chromium
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(PY) -m pytest -q
+
+# The playground's browser test drives Debian's chromium (Playwright's own browser download is not used):
+# installed here where it is missing and apt-get can run as root; elsewhere that test skips, saying why.
+chromium:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    (apt-get update -q && apt-get install -y -q chromium) || echo "chromium not installed: the browser test will skip"; \
+	  else echo "no chromium and no root apt-get: the browser test will skip"; fi; }
 
 bench: setup
 	$(PY) -m bench

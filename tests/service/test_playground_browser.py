@@ -1,0 +1,102 @@
+"""The playground in a real browser (Debian's chromium driven by Playwright) against the real server.
+
+Composes a product of two rewards, runs 100 steps, and checks that the 3D canvas draws the body, that the
+return shown is the summary of the same rollout fetched directly, and that a bad parameter shows the server's
+422 message. Skips, saying why, where Playwright or chromium is missing (`make test` installs chromium as root).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
+Image = pytest.importorskip("PIL.Image", reason="Pillow is not installed")
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+BACKGROUND = (0xEE, 0xF1, 0xF4)  # viewer.js BACKGROUND
+DONE = "#status[data-state=done], #status[data-state=error]"
+
+pytestmark = pytest.mark.skipif(
+    not Path(CHROMIUM).is_file(), reason="no chromium (Debian: apt-get install chromium; make test does as root)"
+)
+
+# What the page's form sends for: combine product, stand, + raise_arms (its defaults), 100 steps, the rest as is.
+PRODUCT = {
+    "steps": 100,
+    "seed": 0,
+    "init": "default",
+    "reward": {
+        "combine": "product",
+        "terms": [
+            {"weight": 1, "name": "stand", "params": {}},
+            {"weight": 1, "name": "raise_arms", "params": {"left": "high", "right": "high"}},
+        ],
+    },
+    "method": "plain",
+}
+
+
+@pytest.fixture(scope="module")
+def page(server):
+    with sync_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 820})
+            errors: list[str] = []
+            page.on("pageerror", lambda error: errors.append(str(error)))
+            page.goto(f"{server.url}/playground")
+            page.wait_for_selector("#status[data-state=ready]", timeout=60_000)
+            yield page
+            assert errors == [], errors
+        finally:
+            browser.close()
+
+
+def _compose_product(page) -> None:
+    page.select_option("#combine", "product")
+    page.select_option(".term:nth-child(1) .reward-name", "stand")
+    if page.locator(".term").count() < 2:
+        page.click("#add-term")
+    page.select_option(".term:nth-child(2) .reward-name", "raise_arms")
+    page.fill("#steps", "100")
+
+
+def test_a_product_of_two_rewards_runs_draws_and_shows_the_served_return(page, client):
+    _compose_product(page)
+    page.click("#run")
+    page.wait_for_selector(DONE, timeout=120_000)
+    assert page.get_attribute("#status", "data-state") == "done", page.text_content("#status")
+
+    direct = client.post("/rollout", json=PRODUCT)
+    assert direct.status_code == 200
+    summary = [line for line in direct.text.splitlines() if '"summary"' in line][-1]
+    expected = json.loads(summary)["return"]
+    assert float(page.get_attribute("#return", "data-value")) == expected
+    assert page.text_content("#return") == f"{expected:.3f}"
+    assert page.text_content("#step").endswith("/ 100")
+
+    pixels = np.asarray(Image.open(io.BytesIO(page.locator("#viewer canvas").screenshot())).convert("RGB"))
+    background = np.all(np.abs(pixels.astype(int) - BACKGROUND) <= 2, axis=-1)
+    assert background.mean() < 0.9  # the floor and the body, not an empty canvas
+    red, green, blue = (pixels[..., i].astype(int) for i in range(3))
+    body = (red > blue + 40) & (red > green)  # the suite humanoid's warm brown, unlike the grey-blue floor
+    assert body.sum() > 2000, body.sum()
+
+
+def test_a_bad_parameter_shows_the_servers_422_message(page, client):
+    _compose_product(page)
+    page.fill(".term:nth-child(2) .param[data-param=left] input", "sideways")
+    page.click("#run")
+    page.wait_for_selector("#status[data-state=error]", timeout=60_000)
+    sideways = {"weight": 1, "name": "raise_arms", "params": {"left": "sideways", "right": "high"}}
+    bad = {**PRODUCT, "reward": {"combine": "product", "terms": [PRODUCT["reward"]["terms"][0], sideways]}}
+    direct = client.post("/rollout", json=bad)
+    assert direct.status_code == 422
+    assert page.text_content("#status") == f"422: {direct.json()['detail']}"
+    page.fill(".term:nth-child(2) .param[data-param=left] input", "high")

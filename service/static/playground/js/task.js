@@ -63,9 +63,11 @@ export class TaskForm {
     return document.querySelector("input[name=kind]:checked").value;
   }
 
+  // The reward block stays: it is the task, or what the frames of a pose, qpos or clip task are scored with.
   showKind() {
     const kind = this.kind();
     document.querySelectorAll(".kind").forEach((div) => { div.hidden = div.dataset.kind !== kind; });
+    $("score-row").hidden = kind === "reward";
   }
 
   // One reward term: weight, name, the parameters of that name (from GET /model), and a remove button.
@@ -130,19 +132,24 @@ export class TaskForm {
     else if (kind === "pose") body.goal = { pose: $("pose").value };
     else if (kind === "qpos") body.goal = { qpos: parseNumbers($("qpos").value, "goal qpos") };
     else body.tracking = { clip: $("clip").value };
+    if (kind !== "reward" && $("score").checked) body.score = this.reward();
     return body;
   }
 }
 
 // A short label of a request, for the runs table.
 export function describe(body) {
-  if (body.goal?.pose) return `pose ${body.goal.pose}`;
-  if (body.goal) return "qpos goal";
-  if (body.tracking) return `clip ${body.tracking.clip}`;
+  const scored = body.score ? ` · scored ${describeReward(body.score)}` : "";
+  if (body.goal?.pose) return `pose ${body.goal.pose}${scored}`;
+  if (body.goal) return `qpos goal${scored}`;
+  if (body.tracking) return `clip ${body.tracking.clip}${scored}`;
+  return describeReward(body.reward);
+}
+
+function describeReward(reward) {
   const term = (t) => {
     const params = Object.entries(t.params ?? {}).map(([k, v]) => `${k}=${v}`).join(",");
     return `${t.weight !== undefined && t.weight !== 1 ? `${t.weight}·` : ""}${t.name}${params ? `(${params})` : ""}`;
   };
-  const reward = body.reward;
   return reward.terms ? `${reward.combine}[${reward.terms.map(term).join(", ")}]` : term(reward);
 }

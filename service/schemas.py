@@ -392,7 +392,7 @@ class RolloutRequest(Request):
     format: Literal["jsonl", "rrd"] = "jsonl"
     bodies: bool = Field(
         False,
-        description="frames also carry body_pos and body_quat, rows in GET /model/bodies order (a .rrd has them anyway)",
+        description="frames also carry body_pos and body_quat, rows in GET /model/bodies order (a .rrd has them)",
     )
 
     @model_validator(mode="after")

@@ -19,11 +19,10 @@ def _page_files() -> list[Path]:
     return [STATIC / "index.html", STATIC / "style.css", *sorted((STATIC / "js").glob("*.js"))]
 
 
-def test_playground_redirects_to_its_folder_and_serves_the_page(client):
-    answer = client.get("/playground", follow_redirects=False)
-    assert answer.status_code in (307, 308) and answer.headers["location"].endswith("/playground/")
-    page = client.get("/playground/")
+def test_playground_serves_the_page_with_or_without_the_slash(client):
+    page = client.get("/playground", follow_redirects=False)
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+    assert client.get("/playground/", follow_redirects=False).text == page.text
     for element_id in ("run", "status", "viewer", "return"):  # the ids the README documents for tests
         assert f'id="{element_id}"' in page.text
 
@@ -37,9 +36,9 @@ def test_every_module_the_page_loads_is_served(client):
             assert target == "three" or target.startswith("."), (module.name, target)
             if target != "three":
                 wanted.add(str((module.parent / target).resolve().relative_to(STATIC)))
-    assert "vendor/three/OrbitControls.js" in wanted and "./vendor/three/three.module.js" in wanted
+    assert "vendor/three/OrbitControls.js" in wanted and "/playground/vendor/three/three.module.js" in wanted
     for path in wanted:
-        answer = client.get(f"/playground/{path.removeprefix('./')}")
+        answer = client.get(path if path.startswith("/") else f"/playground/{path}")
         assert answer.status_code == 200, path
         if path.endswith(".js"):
             assert "javascript" in answer.headers["content-type"], path  # ES modules need a JS type

@@ -16,7 +16,7 @@ export function setApiKey(key) {
 }
 
 function url(path) {
-  return new URL(`../${path}`, location.href); // the page lives at /playground/, the API at /
+  return new URL(`/${path}`, location.href); // the page lives under /playground, the API at the root
 }
 
 function headers(json) {

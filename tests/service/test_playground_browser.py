@@ -7,6 +7,7 @@ return shown is the summary of the same rollout fetched directly, and that a bad
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import shutil
@@ -43,19 +44,33 @@ PRODUCT = {
 
 
 @pytest.fixture(scope="module")
-def page(server):
+def browser():
     with sync_api.sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
-        try:
-            page = browser.new_page(viewport={"width": 1400, "height": 820})
-            errors: list[str] = []
-            page.on("pageerror", lambda error: errors.append(str(error)))
-            page.goto(f"{server.url}/playground")
-            page.wait_for_selector("#status[data-state=ready]", timeout=60_000)
-            yield page
-            assert errors == [], errors
-        finally:
-            browser.close()
+        chromium = playwright.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        yield chromium
+        chromium.close()
+
+
+@contextlib.contextmanager
+def _open(browser, url: str, ready: str = "#status[data-state=ready]"):
+    """A fresh tab (its own storage) at `url`, once `ready` shows; no uncaught script error may happen on it."""
+    context = browser.new_context(viewport={"width": 1400, "height": 820})
+    try:
+        page = context.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda error: errors.append(str(error)))
+        page.goto(url)
+        page.wait_for_selector(ready, timeout=60_000)
+        yield page
+        assert errors == [], errors
+    finally:
+        context.close()
+
+
+@pytest.fixture(scope="module")
+def page(browser, server):
+    with _open(browser, f"{server.url}/playground") as page:
+        yield page
 
 
 def _compose_product(page) -> None:
@@ -100,3 +115,13 @@ def test_a_bad_parameter_shows_the_servers_422_message(page, client):
     assert direct.status_code == 422
     assert page.text_content("#status") == f"422: {direct.json()['detail']}"
     page.fill(".term:nth-child(2) .param[data-param=left] input", "high")
+
+
+def test_behind_an_api_key_the_page_asks_for_it(browser, strict_server, strict_client):
+    with _open(browser, f"{strict_server.url}/playground", "#status[data-state=error]") as page:
+        assert page.text_content("#status").startswith("401: missing or wrong API key")
+        assert page.is_visible("#api-key")
+        page.fill("#api-key", strict_client.headers["X-API-Key"])
+        page.press("#api-key", "Enter")  # the key is kept for the tab and the page reloads
+        page.wait_for_selector("#status[data-state=ready]", timeout=60_000)
+        assert not page.is_visible("#api-key")

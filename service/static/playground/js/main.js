@@ -119,8 +119,9 @@ async function start() {
   status("ready", "compose a task and press Run");
 }
 
-$("api-key").addEventListener("change", () => {
-  setApiKey($("api-key").value);
+$("key-row").addEventListener("submit", (event) => {
+  event.preventDefault();
+  setApiKey($("api-key").value); // kept for this tab only
   location.reload();
 });
 start().catch(failed);

@@ -19,7 +19,8 @@ from service.state import ServiceState
 COMPONENTS = "#/components/schemas/"
 NOT_FINITE = "a number that is NaN or infinite (msgpack bodies only: JSON has no such numbers)"
 REWARD = [
-    "a reward that is zero on every buffer state used, so that z has no direction",
+    "a reward that gives z no direction (zero on every buffer state used, or a weighted sum of B(s') of zero)",
+    "a composition that is not finite on some buffer state used (a large sum raised to a large weight)",
     "a composition with more than 64 terms in all, counting every level",
     "`head_height` or `hands_height` with `high` below `low`",
 ]

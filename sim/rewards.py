@@ -349,12 +349,20 @@ def _combined_range(combine: str, terms: list[tuple[float, tuple[float, float]]]
     if combine in ("min", "max"):
         pick = min if combine == "min" else max
         return (pick(w * lo for w, (lo, _) in terms), pick(w * hi for w, (_, hi) in terms))
-    lo = math.prod(max(lo, 0.0) ** w for w, (lo, _) in terms)  # terms are non-negative (checked at parse)
-    hi = math.prod(hi**w for w, (_, hi) in terms)
+    lo = math.prod(_power(max(lo, 0.0), w) for w, (lo, _) in terms)  # terms are non-negative (checked at parse)
+    hi = math.prod(_power(hi, w) for w, (_, hi) in terms)
     if combine == "geometric":
         total = sum(w for w, _ in terms)
-        lo, hi = lo ** (1 / total), hi ** (1 / total)
+        lo, hi = _power(lo, 1 / total), _power(hi, 1 / total)
     return (lo, hi)
+
+
+def _power(base: float, exponent: float) -> float:
+    """base ** exponent for base >= 0, inf where the float overflows (a range only bounds; it need not be tight)."""
+    try:
+        return base**exponent
+    except OverflowError:
+        return INF
 
 
 # ---- parsing ------------------------------------------------------------------------------------------------

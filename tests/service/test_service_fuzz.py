@@ -70,7 +70,22 @@ class Refusals:
         qpos, qvel = body.get("qpos"), body.get("qvel")
         return qpos is not None and qvel is not None and self.rows(qvel) != self.rows(qpos)
 
-    def spec_refused(self, spec, on_buffer: bool, rows: np.ndarray | None = None) -> bool:
+    def no_direction(self, next_obs, reward: np.ndarray, body: dict) -> bool:
+        """z would have no direction: the reward is zero in float32, or the model's projection says so."""
+        if not reward.any():
+            return True
+        method = body.get("method") or ("weighted" if body.get("weighted") else "plain")
+        try:
+            if method == "lstsq":
+                self.bfm.infer_reward_lstsq(next_obs, reward, ridge=body.get("ridge", 1e-3))
+            else:
+                self.bfm.infer_reward(next_obs, reward, weighted=method == "weighted")
+        except ValueError:
+            return True
+        return False
+
+    def spec_refused(self, spec, body: dict | None = None, rows: np.ndarray | None = None) -> bool:
+        """Refused for a listed reason; `body` (the request) where the spec is relabelled on the buffer."""
         spec = {"name": spec} if isinstance(spec, str) else spec
 
         def walk(node: dict) -> tuple[int, bool]:  # (terms, some high < low)
@@ -88,10 +103,12 @@ class Refusals:
         terms, bad_heights = walk(spec)
         if terms > MAX_SPEC_TERMS or bad_heights:
             return True
-        if not on_buffer:
+        if body is None:
             return False
         features = self.features if rows is None else self.features[rows]
-        return not np.any(sim.parse_reward(spec)(features).astype(np.float32))
+        with np.errstate(all="ignore"):
+            reward = sim.parse_reward(spec)(features).astype(np.float32)
+        return not np.isfinite(reward).all() or self.no_direction(features.observation(), reward, body)
 
     def infer_reward(self, body: dict) -> bool:
         samples = body.get("samples")
@@ -99,20 +116,11 @@ class Refusals:
             n, count = len(self.features), body.get("num_samples")
             rows = None  # the documented subset: sorted, reproducible by seed (0 by default)
             if count is not None and count < n:
-                rows = np.sort(np.random.default_rng(body.get("seed") or 0).choice(n, count, replace=False))
-            return self.spec_refused(body["reward"], on_buffer=True, rows=rows)
+                seed = int(body.get("seed") or 0)  # JSON's 3.0 is an integer too
+                rows = np.sort(np.random.default_rng(seed).choice(n, int(count), replace=False))
+            return self.spec_refused(body["reward"], body, rows)
         next_obs, reward = samples["next_obs"], np.asarray(samples["reward"], np.float32)
-        if len(reward) != len(next_obs) or not reward.any():
-            return True
-        method = body.get("method") or ("weighted" if body.get("weighted") else "plain")
-        try:  # z has no direction: the model's own projection says so
-            if method == "lstsq":
-                self.bfm.infer_reward_lstsq(next_obs, reward, ridge=body.get("ridge", 1e-3))
-            else:
-                self.bfm.infer_reward(next_obs, reward, weighted=method == "weighted")
-        except ValueError:
-            return True
-        return False
+        return len(reward) != len(next_obs) or self.no_direction(next_obs, reward, body)
 
     def motion_frames(self, tracking: dict) -> int | None:
         """Control steps a tracking task lasts, or None where the motion is refused for a listed reason."""
@@ -132,13 +140,15 @@ class Refusals:
 
     def rollout(self, body: dict) -> bool:
         steps, z = body.get("steps"), body.get("z")
-        if body.get("score") is not None and self.spec_refused(body["score"], on_buffer=False):
+        if body.get("score") is not None and self.spec_refused(body["score"]):
             return True
         if z is not None:
-            rows = self.rows(z) if isinstance(z[0], list) else 1
-            return rows > 1 and (steps or rows) > (rows if steps else self.settings.max_steps)
+            rows = self.rows(z)  # per-step z where more than one
+            if rows == 1:
+                return False
+            return steps > rows if steps is not None else rows > self.settings.max_steps
         if body.get("reward") is not None:
-            return self.spec_refused(body["reward"], on_buffer=True)
+            return self.spec_refused(body["reward"], body)
         if body.get("goal") is not None:
             return self.goal(body["goal"])
         frames = self.motion_frames(body["tracking"])

@@ -196,6 +196,13 @@ GRAMMAR_CASES = [  # (spec, valid): the parser and the JSON Schema grammar must 
     ({"combine": "sum", "terms": [{"weight": -2, "name": "walk"}, {"weight": 1000, "name": "run"}]}, True),
     ({"combine": "geometric", "terms": [{"combine": "sum", "terms": [{"name": "walk", "weight": 2}]}]}, True),
     (_nested(4), True),
+    (  # its range overflows a float: an infinite bound, not an OverflowError
+        {
+            "combine": "product",
+            "terms": [{"weight": 999, "combine": "sum", "terms": [{"name": "walk", "weight": 999}]}],
+        },
+        True,
+    ),
     ({"combine": "product", "terms": [{"combine": "sum", "terms": [{"name": "walk", "weight": -1}]}]}, False),
     ({"combine": "min", "terms": [{"name": "walk", "weight": 0}]}, False),
     ({"combine": "sum", "terms": [{"name": "walk", "weight": 1001}]}, False),

@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup serve test bench chromium
+.PHONY: setup serve test bench chromium humenv
 setup: $(VENV)/.installed
 
 # torch==2.13.0 first: it is the CPU build pip finds locally; the project itself only asks for torch>=2.3.
@@ -13,6 +13,14 @@ $(VENV)/.installed: pyproject.toml clients/python/pyproject.toml
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ./clients/python -e '.[dev]'
 	touch $@
+
+# HumEnv (CC BY-NC 4.0, optional) from its public source: make humenv HUMENV_SRC=../shared/vendor/humenv.
+# Installed from a temporary copy (the source folder may be read-only and pip writes build files into it).
+# Never `pip install humenv`: that PyPI name is an unrelated project.
+humenv: setup
+	@test -n "$(HUMENV_SRC)" || { echo "make humenv: set HUMENV_SRC to HumEnv's source folder"; exit 2; }
+	tmp=$$(mktemp -d) && cp -r "$(HUMENV_SRC)" "$$tmp/humenv" && $(PY) -m pip install -q "$$tmp/humenv" h5py; \
+	status=$$?; rm -rf "$$tmp"; exit $$status
 
 serve: setup
 	$(PY) -m service

@@ -1,66 +1,61 @@
-"""`RelabelBuffer`: a buffer's states as reward features and as B(s') rows, and z for any reward on them."""
+"""`RelabelBuffer`: a buffer's states as the backend scores them and as B(s') rows, and z for any reward on them."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import torch
 
 import model
 import sim
+import sim.buffers
 
 CHUNK = 65_536  # states per B pass: bounds the activations' memory on large buffers
 Method = Literal["plain", "weighted", "lstsq"]
 
 
 class RelabelBuffer:
-    """The states of an inference buffer, row-aligned as reward features and as B(s'); frozen once built.
+    """The states of an inference buffer, row-aligned as the backend's reward states and as B(s'); frozen once
+    built (a backend's library may cache the scores it computes on them: the same scores either way).
 
     Nothing here changes after construction, so z depends only on (reward, method, ridge, rows): callers may
     cache answers (the service does).
     """
 
-    def __init__(self, bfm: model.BFM, features: sim.Features, embeddings: torch.Tensor) -> None:
-        if embeddings.shape != (len(features), bfm.z_dim):
-            raise ValueError(f"embeddings: expected ({len(features)}, {bfm.z_dim}), got {tuple(embeddings.shape)}")
+    def __init__(self, bfm: model.BFM, states: sim.backend.RewardStates, embeddings: torch.Tensor) -> None:
+        if embeddings.shape != (len(states), bfm.z_dim):
+            raise ValueError(f"embeddings: expected ({len(states)}, {bfm.z_dim}), got {tuple(embeddings.shape)}")
         self.bfm = bfm
-        self.features = features  # N states: what the backend's rewards are computed from
+        self.states = states  # N states, as the backend's reward library scores them
         self.embeddings = embeddings  # N x z_dim: B(s') of the same states
 
     @classmethod
     def from_states(
-        cls, bfm: model.BFM, backend: Any, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None = None
+        cls,
+        bfm: model.BFM,
+        backend: sim.Backend,
+        qpos: np.ndarray,
+        qvel: np.ndarray,
+        ctrl: np.ndarray | None = None,
+        observations: np.ndarray | None = None,
     ) -> RelabelBuffer:
-        """One physics pass for the features and one chunked B pass over their observations."""
-        features = backend.extract_features(qpos, qvel, ctrl)
-        obs = features.observation()
+        """The reward states, and one chunked B pass over the observations (the backend's where not given)."""
+        states = backend.rewards.states(qpos, qvel, ctrl)
+        obs = backend.observations_from_states(qpos, qvel) if observations is None else observations
         embeddings = torch.cat([bfm.backward(obs[i : i + CHUNK]) for i in range(0, len(obs), CHUNK)])
-        return cls(bfm, features, embeddings)
+        return cls(bfm, states, embeddings)
 
     @classmethod
     def from_arrays(
-        cls, bfm: model.BFM, backend: Any, arrays: Mapping[str, np.ndarray], rows: np.ndarray | None = None
+        cls, bfm: model.BFM, backend: sim.Backend, arrays: Mapping[str, np.ndarray], rows: np.ndarray | None = None
     ) -> RelabelBuffer:
-        """From `model.load_inference_buffer`'s arrays (`qpos`, `qvel`, optional `ctrl`), or the subset `rows`.
-
-        A ValueError names the array whose shape does not fit the backend.
-        """
-        for key, width in {"qpos": backend.nq, "qvel": backend.nv}.items():
-            array = arrays.get(key)
-            if array is None or array.ndim != 2 or array.shape[1] != width:
-                got = None if array is None else list(array.shape)
-                raise ValueError(f"inference buffer '{key}' must be (N, {width}), got {got}")
+        """From a buffer's arrays (`sim.buffers`: next `qpos`, `qvel`, optional `ctrl`/`action` and `observation`,
+        as the reference embeds them), or the subset `rows`. A ValueError names an array that does not fit."""
         picked = {key: value if rows is None else value[rows] for key, value in arrays.items()}
-        ctrl = picked.get("ctrl")
-        return cls.from_states(
-            bfm,
-            backend,
-            picked["qpos"].astype(np.float64),
-            picked["qvel"].astype(np.float64),
-            None if ctrl is None else ctrl.astype(np.float64),
-        )
+        qpos, qvel, ctrl, obs = sim.buffers.next_states(picked, backend.nq, backend.nv, backend.nu, bfm.obs_dim)
+        return cls.from_states(bfm, backend, qpos, qvel, ctrl, obs)
 
     def __len__(self) -> int:
         return self.embeddings.shape[0]
@@ -73,8 +68,8 @@ class RelabelBuffer:
 
     def rewards(self, reward: sim.Reward, rows: np.ndarray | None = None) -> np.ndarray:
         """The reward of each state (of `rows`), float32; a ValueError if any is not finite or all are zero."""
-        features = self.features if rows is None else self.features[rows]
-        values = reward(features).astype(np.float32)
+        states = self.states if rows is None else self.states[rows]
+        values = reward(states).astype(np.float32)
         if not np.isfinite(values).all():
             raise ValueError(f"reward {reward.spec} is not finite on some buffer states")
         if not np.any(values):  # every method: a zero reward asks for nothing (lstsq would answer z = 0)

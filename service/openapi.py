@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import sim
 from service import library
 from service.schemas import MAX_SPEC_DEPTH
 from service.state import ServiceState
@@ -63,6 +62,7 @@ class Facts:
     limits: dict[str, int]  # max_batch, max_samples, max_clip_frames, max_steps
     names: dict[str, list[str]]  # poses, clips, inits
     rewards_on: dict[str, bool]  # buffer: relabelling a buffer is possible; features: scoring states is
+    reward_grammar: tuple[dict[str, Any], dict[str, Any]]  # the backend's reward specs: root and definitions
 
 
 def facts(state: ServiceState) -> Facts:
@@ -72,9 +72,8 @@ def facts(state: ServiceState) -> Facts:
     names["clips"] = [
         name
         for name in names["clips"]
-        if library.clip(name).duration / backend.control_dt + 1 <= settings.max_clip_frames
+        if library.clip(name, backend).duration / backend.control_dt + 1 <= settings.max_clip_frames
     ]
-    features = hasattr(backend, "features")  # the same test as library.reward (until backends declare it)
     return Facts(
         widths={
             "obs_dim": model.obs_dim,
@@ -90,13 +89,14 @@ def facts(state: ServiceState) -> Facts:
             "max_steps": settings.max_steps,
         },
         names=names,
-        rewards_on={"buffer": features and state.buffer is not None, "features": features},
+        rewards_on={"buffer": state.buffer is not None, "features": True},  # every backend scores its rewards
+        reward_grammar=backend.rewards.spec_schema(MAX_SPEC_DEPTH, lambda name: COMPONENTS + name),
     )
 
 
 def specialise(schema: dict[str, Any], facts: Facts) -> dict[str, Any]:
     """`schema` with every marker replaced, and the reward grammar added to its components."""
-    root, defs = sim.rewards.spec_schema(MAX_SPEC_DEPTH, lambda name: COMPONENTS + name)
+    root, defs = facts.reward_grammar
     out = _replace(schema, facts)
     for path, refusals in REFUSALS.items():
         for operation in out["paths"].get(path, {}).values():

@@ -33,7 +33,7 @@ class RolloutPlan:
 
     z: torch.Tensor  # 1 x z_dim for every step, or steps x z_dim
     steps: int
-    init: Any  # "default" | "random" | "fall" | (qpos, qvel)
+    init: Any  # one of the backend's init names, or (qpos, qvel)
     seed: int | None
     mean: bool
     score: sim.Reward | None  # reported per frame where present
@@ -98,7 +98,7 @@ def simulate(model: BFM, backend: Any, plan: RolloutPlan, sink: FrameSink, cance
             )
             obs = backend.step(action)
             steps += 1
-            reward = None if plan.score is None else float(plan.score(backend.features())[0])
+            reward = None if plan.score is None else float(plan.score(backend.reward_states())[0])
             total += reward or 0.0
             if not sink(t, backend.get_state()[0], action, reward):
                 status = "cancelled"

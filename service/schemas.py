@@ -26,7 +26,6 @@ MAX_SPEC_DEPTH = 4  # nesting of reward compositions: terms at most 4 levels bel
 MAX_SPEC_TERMS = 64  # reward terms in one spec, all levels together
 MAX_NAME_LENGTH = 200
 MAX_SEED = 2**53 - 1  # the largest integer every JSON parser reads exactly (a float64 one included)
-INIT_NAMES = ("default", "random", "fall")  # the backend's named initial states
 MAX_ABS_VALUE = 1e6  # every number of an array: keeps the networks' float32 arithmetic finite
 
 
@@ -385,9 +384,7 @@ class RolloutRequest(Request):
         json_schema_extra={"x-bfm-maximum": "max_steps"},
     )
     seed: int | None = Field(None, ge=0, le=MAX_SEED)
-    init: Annotated[Literal[INIT_NAMES], WithJsonSchema({"type": "string", "x-bfm-names": "inits"})] | InitState = (
-        "default"
-    )
+    init: Named("inits") | InitState = Field("default", description="an init the backend lists (GET /model), or a state")
     mean: bool = True
     format: Literal["jsonl", "rrd"] = "jsonl"
     bodies: bool = Field(
@@ -450,6 +447,7 @@ class ModelInfo(BaseModel):
     reward_details: dict[str, Any] = Field(description="parameters, defaults, range and formula of each reward")
     poses: list[str]
     clips: list[str]
+    inits: list[str] = Field(description="the named initial states of /rollout's init")
     limits: dict[str, int | float]
 
 

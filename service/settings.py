@@ -26,6 +26,11 @@ class Settings(BaseSettings):
     )
 
     checkpoint: Path = Field(Path("checkpoints/default"), description="checkpoint folder to serve")
+    inference_buffer: Path | None = Field(
+        None,
+        description="reward-inference buffer file (.safetensors or Meta Motivo's .hdf5) instead of the one in "
+        "the checkpoint folder",
+    )
     device: str = Field("cpu", description="torch device for the model")
     torch_threads: int = Field(
         1,

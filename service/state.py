@@ -1,7 +1,7 @@
 """Everything the server holds while it runs: the loaded checkpoint, and the runtime built on it in the lifespan.
 
 `load_checkpoint` reads and checks a checkpoint folder once (the model, its backend, the inference buffer with
-B(s') and reward features cached, so that reward inference is a weighted sum over cached rows). `ServiceState`
+B(s') and the backend's reward states cached, so that reward inference is a weighted sum over cached rows). `ServiceState`
 declares every resource a request may use; the app's lifespan builds it and closes it.
 """
 
@@ -23,6 +23,7 @@ from starlette.requests import HTTPConnection
 
 import model as bfm
 import sim
+import sim.buffers
 from model.checkpoint import WEIGHTS_FILE
 from relabel import RelabelBuffer
 from service.batching import ActBatcher
@@ -36,7 +37,6 @@ from service.zcache import ZCache
 T = TypeVar("T")
 
 log = logging.getLogger("service")
-PUBLIC_BACKEND = {"id": "humenv"}  # a public Meta Motivo checkpoint carries no metadata: its env is HumEnv
 
 
 class StartupError(Exception):
@@ -49,7 +49,7 @@ class Checkpoint:
 
     path: Path
     model: bfm.BFM
-    backend: Any  # for pure conversions (qpos -> obs) on the compute thread; rollouts make their own
+    backend: sim.Backend  # for pure conversions (qpos -> obs) on the compute thread; rollouts make their own
     buffer: RelabelBuffer | None
     sha256: str
 
@@ -59,7 +59,7 @@ class ServiceState:
 
     settings: Settings
     model: bfm.BFM
-    backend: Any
+    backend: sim.Backend
     buffer: RelabelBuffer | None
     checkpoint_name: str
     checkpoint_sha256: str
@@ -127,12 +127,17 @@ def load_checkpoint(settings: Settings) -> Checkpoint:
     path = Path(settings.checkpoint)
     try:
         model = bfm.load(path, device=settings.device)
-        arrays = bfm.load_inference_buffer(path)
+        arrays = bfm.load_inference_buffer(path) if settings.inference_buffer is None else None
     except bfm.CheckpointError as error:
         raise StartupError(f"cannot load checkpoint: {error}") from None
     except (RuntimeError, OSError) as error:
         raise StartupError(f"cannot load checkpoint {path}: {error}") from None
-    spec = model.metadata.get("backend", PUBLIC_BACKEND)
+    if settings.inference_buffer is not None:
+        try:
+            arrays = sim.buffers.read_buffer(settings.inference_buffer)
+        except (ValueError, OSError, ImportError) as error:
+            raise StartupError(f"cannot read inference buffer: {error}") from None
+    spec = sim.checkpoint_backend_spec(model.metadata)
     backend = _make_backend(spec, path)
     if (backend.obs_dim, backend.action_dim) != (model.obs_dim, model.action_dim):
         raise StartupError(
@@ -140,11 +145,11 @@ def load_checkpoint(settings: Settings) -> Checkpoint:
             f"{model.obs_dim}/{model.action_dim}, backend {backend.obs_dim}/{backend.action_dim}"
         )
     buffer = None
-    if arrays is not None and hasattr(backend, "extract_features"):  # relabelling needs reward features (not HumEnv)
+    if arrays is not None:
         try:
             buffer = RelabelBuffer.from_arrays(model, backend, arrays)
         except ValueError as error:
-            raise StartupError(f"checkpoint {path}: {error}") from None
+            raise StartupError(f"{settings.inference_buffer or path}: inference buffer is unusable: {error}") from None
     # Start-up's big B pass used every core; serving's one-row passes are slower with intra-op threads.
     torch.set_num_threads(settings.torch_threads)
     log.info(
@@ -157,7 +162,7 @@ def load_checkpoint(settings: Settings) -> Checkpoint:
     return Checkpoint(path, model, backend, buffer, _sha256(path / WEIGHTS_FILE))
 
 
-def _make_backend(spec: Any, path: Path) -> Any:
+def _make_backend(spec: Any, path: Path) -> sim.Backend:
     if not isinstance(spec, dict):
         raise StartupError(f"checkpoint {path}: metadata 'backend' must be an object, got {spec!r}")
     try:

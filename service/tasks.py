@@ -111,7 +111,7 @@ def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> I
 def goal(state: ServiceState, request: GoalRequest) -> InferredZ:
     model, backend = state.model, state.backend
     if request.pose is not None:
-        qpos, qvel = library.pose(request.pose)
+        qpos, qvel = library.pose(request.pose, backend)
         obs = backend.observation_from_state(qpos, qvel)
     elif request.qpos is not None:
         qpos = check_rows(check_width(request.qpos, backend.nq, "goal.qpos"), state.settings.max_batch, "goal.qpos")
@@ -136,10 +136,10 @@ def tracking_observations(
         obs = check_width(request.obs, state.model.obs_dim, "tracking.obs")
         return check_rows(obs, limit, "tracking.obs"), None
     if request.clip is not None:
-        clip = library.clip(request.clip)
+        clip = library.clip(request.clip, backend)
     else:
         check_rows(request.qpos, limit, "tracking.qpos")
-        clip = library.clip_from_qpos(request.qpos, request.fps)
+        clip = library.clip_from_qpos(request.qpos, request.fps, backend)
     if clip.duration * (1.0 / backend.control_dt) + 1 > limit:
         raise bad_input(f"tracking: the clip is {clip.duration:.1f} s, more than {limit} control steps")
     clip = clip.resample(1.0 / backend.control_dt)

@@ -1,23 +1,34 @@
 """The MuJoCo humanoid: backends (dm_control suite humanoid, optional HumEnv), features, rewards, poses, clips.
 
-No torch, no web: `mujoco`, `dm_control` and numpy only.
+No torch, no web: `mujoco`, `dm_control` and numpy only (HumEnv where installed). Modules import each other
+in one direction: `backend`, `suite_model`, `placement`, `features` <- `rewards`, `poses`, `motions` <-
+`humanoid` (dm_control), `humenv_import` <- `humenv_rewards`, `smpl_poses` <- `humenv` <- `registry`.
 """
 
+from sim.backend import Backend, Init, Reward, RewardLibrary, SimulationError, check_init
 from sim.features import Features, extract_features, features_from_arrays, features_to_arrays
-from sim.humanoid import DMCHumanoid, Humanoid, SimulationError, backend_ids, make_backend
+from sim.humanoid import DMCHumanoid
+from sim.humenv_import import humenv_status
 from sim.motions import Clip, clip_from_qpos, clip_names, load_clip
 from sim.poses import get_pose, pose_names, validate_pose
-from sim.rewards import Reward, describe_rewards, parse_reward, reward_names
+from sim.registry import backend_ids, make_backend
+from sim.rewards import describe_rewards, parse_reward, reward_names
 from sim.scripts import motion_script_names, play_motion_script
 
+Humanoid = Backend  # the protocol's earlier name
+
 __all__ = [
+    "Backend",
     "Clip",
     "DMCHumanoid",
     "Features",
     "Humanoid",
+    "Init",
     "Reward",
+    "RewardLibrary",
     "SimulationError",
     "backend_ids",
+    "check_init",
     "clip_from_qpos",
     "clip_names",
     "describe_rewards",
@@ -25,6 +36,7 @@ __all__ = [
     "features_from_arrays",
     "features_to_arrays",
     "get_pose",
+    "humenv_status",
     "load_clip",
     "make_backend",
     "motion_script_names",

@@ -9,13 +9,10 @@ the resulting arrays, so relabelling a buffer with a new reward never calls the 
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
+from typing import Any
 
 import mujoco
 import numpy as np
-
-if TYPE_CHECKING:
-    from sim.humanoid import DMCHumanoid
 
 # Bodies whose world positions are kept, in this order (the suite's extremities use hands then feet per side).
 TRACKED_BODIES = ("torso", "head", "pelvis", "left_hand", "right_hand", "left_foot", "right_foot")
@@ -233,7 +230,7 @@ def _as_batch(x: np.ndarray, width: int, name: str) -> np.ndarray:
     return x
 
 
-def extract_features(env: DMCHumanoid, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None = None) -> Features:
+def extract_features(env: Any, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None = None) -> Features:
     """Features of N states (qpos N x nq, qvel N x nv, ctrl N x nu or None for zeros) of `env`'s model.
 
     Uses a scratch MjData: `env`'s own simulation is not disturbed. `ctrl` is the suite-equivalent control

@@ -1,130 +1,42 @@
-"""The humanoid backend protocol, the dm_control suite humanoid backend (torque or PD actuation) and the registry.
+"""The dm_control suite humanoid backend (torque or PD actuation) with the suite's exact 67-dim observation.
 
-Units: metres, seconds, radians. The model is the dm_control suite's `humanoid.xml` (Apache-2.0): 21 hinge
-joints under a free root (nq 28, nv 27), physics timestep 5 ms, control every 25 ms (5 substeps, 40 Hz).
+Units: metres, seconds, radians. The model is `sim.suite_model` (21 hinges under a free root, nq 28, nv 27),
+physics timestep 5 ms, control every 25 ms (5 substeps, 40 Hz).
 
 Actuation modes:
 - `torque`: the suite's own motors; the action is the suite's ctrl in [-1, 1] (torque = gear x ctrl).
-- `pd`: the suite's motors are replaced at load time (MjSpec) by MuJoCo position actuators on the same joints,
-  so the PD torque is computed inside every physics substep at no Python cost. An action a in [-1, 1]^21 sets
-  target = standing angle + a x pd_scale x half the joint's range, clipped to the range. Gains, per motor of
-  gear g: kp = 16 g (N m / rad), ankles 3 x that (48 g); kd = 0.1 g (N m s / rad); torque clipped to +/- g
-  (the suite motor's limit) through `forcerange`. With these a zero action holds the default stand (tested).
+- `pd`: position actuators computed inside every physics substep at no Python cost. An action a in [-1, 1]^21
+  sets target = standing angle + a x pd_scale x half the joint's range, clipped to the range. Gains as in
+  `sim.suite_model`; with these a zero action holds the default stand (tested).
   `ctrl` (what rewards with a control term see) is the applied torque divided by the gear: exactly the ctrl
   in [-1, 1] that the suite's motors would need to apply the same torques.
+
+Declared capabilities: inits `default`, `random`, `fall`; the reward library of `sim.rewards` over
+`sim.features`; the poses of `sim.poses`; the clips shipped in `sim/data/clips`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
-import importlib.util
-import re
-from pathlib import Path
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
 
+from sim.backend import Init, SimulationError
 from sim.features import FeatureReader, Features
+from sim.motions import CLIP_DIR, ClipLibrary
+from sim.placement import place_on_ground
+from sim.poses import SUITE_POSES
+from sim.rewards import SuiteRewards
+from sim.suite_model import load_suite_model
 
 CONTROL_DT = 0.025  # s, the suite's _CONTROL_TIMESTEP
-PD_KP_PER_GEAR = 16.0  # kp / gear
-PD_ANKLE_KP_FACTOR = 3.0  # ankles stiffer: they carry the whole stand
-PD_KD_PER_GEAR = 0.1  # kd / gear
 # Chosen in pre-training (see README, "The default checkpoint"): a steady leg offset of a few degrees topples
 # the humanoid under these gains while the arms are free, so legs and abdomen get a fifth of the arms' range.
 DEFAULT_PD_SCALE = 0.5
 DEFAULT_PD_LEG_SCALE = 0.1
-GROUND_CLEARANCE = 0.001  # m left between the lowest geom and the floor when a pose is placed
-
-Init = Literal["default", "random", "fall"] | tuple[np.ndarray, np.ndarray]
-
-
-class SimulationError(RuntimeError):
-    """MuJoCo became unstable (a warning was raised or the state is not finite); the state is unusable."""
-
-
-@runtime_checkable
-class Humanoid(Protocol):
-    """What every humanoid backend offers to the service and to training."""
-
-    obs_dim: int
-    action_dim: int
-    control_dt: float
-    model: mujoco.MjModel
-    body_names: list[str]
-
-    def spec(self) -> dict[str, Any]: ...
-    def reset(self, seed: int | None = None, init: Init = "default") -> np.ndarray: ...
-    def step(self, action: np.ndarray) -> np.ndarray: ...
-    def observation(self) -> np.ndarray: ...
-    def get_state(self) -> tuple[np.ndarray, np.ndarray]: ...
-    def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None: ...
-    def observation_from_state(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray: ...
-
-
-def suite_model_xml() -> str:
-    """The suite's humanoid.xml with its includes inlined (read from the installed dm_control package).
-
-    Read as files rather than through `dm_control.suite`, whose import initialises a rendering backend.
-    """
-    root = Path(importlib.util.find_spec("dm_control").origin).parent / "suite"
-    assets = {f"./common/{p.name}": p.read_text() for p in (root / "common").glob("*.xml")}
-    return _inline_includes((root / "humanoid.xml").read_text(), assets)
-
-
-@functools.cache
-def kinematic_model() -> mujoco.MjModel:
-    """One shared, read-only suite model for pure kinematics (poses, clips): the actuation does not matter there."""
-    return load_suite_model("torque")
-
-
-def load_suite_model(actuation: Literal["torque", "pd"] = "torque") -> mujoco.MjModel:
-    """The suite humanoid MjModel; under `pd` its motors become position actuators (see module docstring)."""
-    xml = suite_model_xml()
-    if actuation == "torque":
-        return mujoco.MjModel.from_xml_string(xml)
-    spec = mujoco.MjSpec.from_string(xml)
-    to_rad = np.pi / 180 if spec.compiler.degree else 1.0  # spec ranges are as written in the XML
-    joint_range = {j.name: to_rad * np.asarray(j.range, np.float64) for j in spec.joints if j.name != "root"}
-    for act in spec.actuators:
-        gear = float(act.gear[0])
-        kp = PD_KP_PER_GEAR * gear * (PD_ANKLE_KP_FACTOR if "ankle" in act.target else 1.0)
-        act.set_to_position(kp=kp, kv=PD_KD_PER_GEAR * gear)
-        act.gear[0] = 1.0
-        act.ctrllimited = 1
-        act.ctrlrange = joint_range[act.target]
-        act.forcelimited = 1
-        act.forcerange = np.array([-gear, gear])
-    return spec.compile()
-
-
-def _inline_includes(text: str, assets: dict[str, str]) -> str:
-    """The suite XML with its `<include file=...>` elements replaced by the files' contents."""
-    for name, included in assets.items():
-        body = re.sub(r"<!--.*?-->", "", included, flags=re.DOTALL)
-        body = re.sub(r"^\s*<mujoco[^>]*>|</mujoco>\s*$", "", body.strip())
-        text = text.replace(f'<include file="{name}"/>', body)
-    return text
-
-
-def lowest_point(model: mujoco.MjModel, data: mujoco.MjData) -> float:
-    """Height of the lowest point of any body geom (capsules and spheres; the floor plane excluded)."""
-    lowest = np.inf
-    for g in range(model.ngeom):
-        gtype = model.geom_type[g]
-        radius = model.geom_size[g, 0]
-        centre = data.geom_xpos[g]
-        if gtype == mujoco.mjtGeom.mjGEOM_PLANE:
-            continue
-        if gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            axis_z = data.geom_xmat[g, 8]  # world z of the capsule's axis
-            z = centre[2] - abs(axis_z) * model.geom_size[g, 1] - radius
-        else:  # spheres (the only other kind in this model); bounding radius as a fallback
-            z = centre[2] - (radius if gtype == mujoco.mjtGeom.mjGEOM_SPHERE else model.geom_rbound[g])
-        lowest = min(lowest, z)
-    return float(lowest)
+INITS = ("default", "random", "fall")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,7 +81,7 @@ class DMCHumanoid:
         self.obs_dim = 67
         self.action_dim = m.nu
         self.control_dt = CONTROL_DT
-        self.n_substeps = round(CONTROL_DT / m.opt.timestep)
+        self.n_substeps = int(round(CONTROL_DT / m.opt.timestep))
         self.body_names = [m.body(i).name for i in range(1, m.nbody)]  # without the world body
         self.joint_names = [m.joint(i).name for i in range(1, m.njnt)]  # hinges, in qpos order
         self.actuator_names = [m.actuator(i).name for i in range(m.nu)]  # action order
@@ -188,6 +100,10 @@ class DMCHumanoid:
         leg_scale = self.pd_scale if pd_leg_scale is None else pd_leg_scale
         self._target_span = np.where(legs, leg_scale, self.pd_scale) * self._half_range  # radians per unit action
         self._rng = np.random.default_rng()
+        self.inits = INITS
+        self.rewards = SuiteRewards(self.extract_features)
+        self.poses = SUITE_POSES
+        self.clips = ClipLibrary(self.model, CLIP_DIR)
         self.reset()
 
     # ---- description -------------------------------------------------------------------------------------
@@ -255,7 +171,7 @@ class DMCHumanoid:
         elif init == "fall":
             qpos, qvel = self._fall_init()
         else:
-            raise ValueError(f"init must be 'default', 'random', 'fall' or a (qpos, qvel) tuple, got {init!r}")
+            raise ValueError(f"init must be one of {list(INITS)} or a (qpos, qvel) tuple, got {init!r}")
         self._zero_action_ctrl()
         self.set_state(qpos, qvel)
         return self.observation()
@@ -335,6 +251,10 @@ class DMCHumanoid:
         """Features (N=1) of the current state, with the last applied ctrl."""
         return self._reader.read(self.data, self.ctrl)
 
+    def reward_states(self) -> Features:
+        """The current state as the reward library scores it: its features."""
+        return self.features()
+
     def get_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of (qpos, qvel), float64."""
         return self.data.qpos.copy(), self.data.qvel.copy()
@@ -379,47 +299,6 @@ def _suite_gears(actuator_names: list[str]) -> np.ndarray:
     return np.array([suite.actuator(name).gear[0] for name in actuator_names])
 
 
-def place_on_ground(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray) -> np.ndarray:
-    """`qpos` with the root height changed so that the lowest geom is GROUND_CLEARANCE above the floor."""
-    qpos = np.array(qpos, dtype=np.float64)
-    data.qpos[:] = qpos
-    mujoco.mj_kinematics(model, data)
-    qpos[2] += GROUND_CLEARANCE - lowest_point(model, data)
-    return qpos
-
-
 def _standing_qpos(model: mujoco.MjModel) -> np.ndarray:
     """The default stand: all joint angles zero (the model's reference pose), upright, feet on the floor."""
     return place_on_ground(model, mujoco.MjData(model), model.qpos0.copy())
-
-
-# ---- registry ----------------------------------------------------------------------------------------------
-def _make_dmc(spec: dict[str, Any]) -> DMCHumanoid:
-    allowed = {f.name for f in dataclasses.fields(DMCHumanoidSpec)}
-    unknown = sorted(set(spec) - allowed)
-    if unknown:
-        raise ValueError(f"unknown dmc_humanoid parameters {unknown}; allowed: {sorted(allowed)}")
-    return DMCHumanoid(**spec)
-
-
-def _make_humenv(spec: dict[str, Any]):
-    from sim.humenv import HumEnvBackend
-
-    return HumEnvBackend(**spec)
-
-
-_BACKENDS = {"dmc_humanoid": _make_dmc, "humenv": _make_humenv}
-
-
-def backend_ids() -> list[str]:
-    """Ids that `make_backend` knows."""
-    return sorted(_BACKENDS)
-
-
-def make_backend(spec: dict[str, Any] | None = None) -> Humanoid:
-    """The backend described by `spec` (e.g. a checkpoint's metadata): {"id": ..., **parameters}."""
-    spec = dict(spec or {"id": "dmc_humanoid"})
-    backend_id = spec.pop("id", None)
-    if backend_id not in _BACKENDS:
-        raise ValueError(f"unknown backend id {backend_id!r}; known ids: {backend_ids()}")
-    return _BACKENDS[backend_id](spec)

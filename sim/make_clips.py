@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.humanoid import kinematic_model
 from sim.motions import CLIP_DIR, clip_from_qpos
 from sim.poses import POSES, PoseDef, pose_qpos
+from sim.suite_model import kinematic_model
 
 FPS = 30.0
 _SQUAT = {f"{s}_{j}": v for s in ("left", "right") for j, v in (("hip_y", -40), ("knee", -80), ("ankle_y", -40))}

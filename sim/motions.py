@@ -6,7 +6,9 @@ File format (`numpy.savez`, no pickles):
 - `fps`: scalar, frames per second (> 0);
 - `qvel` (optional): float array (T, 27), MuJoCo generalised velocities (root angular velocity in the body
   frame); when absent, central finite differences of `qpos` (`mj_differentiatePos`) are used.
-T >= 2. Shipped clips live in `sim/data/clips/` (made by `python -m sim.make_clips`).
+T >= 2. Shipped clips live in `sim/data/clips/` (made by `python -m sim.make_clips`). The same format holds
+for any body with a free root (e.g. HumEnv's SMPL body: qpos (T, 76), qvel (T, 75)); `ClipLibrary` serves one
+body's clips.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from sim.humanoid import kinematic_model
+from sim.suite_model import kinematic_model
 
 CLIP_DIR = Path(__file__).parent / "data" / "clips"
 
@@ -30,6 +32,7 @@ class Clip:
     qvel: np.ndarray
     fps: float
     name: str = ""
+    model: mujoco.MjModel | None = dataclasses.field(default=None, repr=False, compare=False)  # None: the suite's
 
     def __len__(self) -> int:
         return self.qpos.shape[0]
@@ -51,7 +54,7 @@ class Clip:
         frac = np.clip((times - src[i]) * self.fps, 0.0, 1.0)
         for t in range(len(times)):
             qpos[t, 3:7] = _slerp(self.qpos[i[t], 3:7], self.qpos[i[t] + 1, 3:7], frac[t])
-        return clip_from_qpos(qpos, fps, name=self.name)
+        return clip_from_qpos(qpos, fps, name=self.name, model=self.model)
 
     def observations(self, env) -> np.ndarray:
         """The clip's observation sequence (T x obs_dim) under `env` (pure)."""
@@ -84,9 +87,9 @@ def _check_fps(fps) -> float:
     return fps
 
 
-def finite_difference_qvel(qpos: np.ndarray, fps: float) -> np.ndarray:
+def finite_difference_qvel(qpos: np.ndarray, fps: float, model: mujoco.MjModel | None = None) -> np.ndarray:
     """Central differences of qpos (one-sided at the ends) as MuJoCo generalised velocities."""
-    m = kinematic_model()
+    m = model or kinematic_model()
     T = len(qpos)
     qvel = np.zeros((T, m.nv))
     for t in range(T):
@@ -96,13 +99,20 @@ def finite_difference_qvel(qpos: np.ndarray, fps: float) -> np.ndarray:
     return qvel
 
 
-def clip_from_qpos(qpos: np.ndarray, fps: float, qvel: np.ndarray | None = None, name: str = "") -> Clip:
-    """A validated clip; ValueError on wrong shapes, NaN/inf, fps <= 0 or a zero root quaternion."""
-    m = kinematic_model()
+def clip_from_qpos(
+    qpos: np.ndarray,
+    fps: float,
+    qvel: np.ndarray | None = None,
+    name: str = "",
+    model: mujoco.MjModel | None = None,
+) -> Clip:
+    """A validated clip of `model`'s body (default: the suite humanoid); ValueError on wrong shapes, NaN/inf,
+    fps <= 0 or a zero root quaternion."""
+    m = model or kinematic_model()
     qpos = np.array(qpos, dtype=np.float64)
     fps = _check_fps(fps)
     if qpos.ndim != 2 or qpos.shape[1] != m.nq:
-        raise ValueError(f"clip qpos must have shape (T, {m.nq}) for the suite humanoid, got {qpos.shape}")
+        raise ValueError(f"clip qpos must have shape (T, {m.nq}) for this body, got {qpos.shape}")
     if qpos.shape[0] < 2:
         raise ValueError(f"a clip needs at least 2 frames, got {qpos.shape[0]}")
     if not np.all(np.isfinite(qpos)):
@@ -112,14 +122,14 @@ def clip_from_qpos(qpos: np.ndarray, fps: float, qvel: np.ndarray | None = None,
         raise ValueError("clip qpos has a zero root quaternion (columns 3:7)")
     qpos[:, 3:7] /= norms[:, None]
     if qvel is None:
-        qvel = finite_difference_qvel(qpos, fps)
+        qvel = finite_difference_qvel(qpos, fps, m)
     else:
         qvel = np.array(qvel, dtype=np.float64)
         if qvel.shape != (qpos.shape[0], m.nv):
             raise ValueError(f"clip qvel must have shape ({qpos.shape[0]}, {m.nv}), got {qvel.shape}")
         if not np.all(np.isfinite(qvel)):
             raise ValueError("clip qvel contains NaN or inf")
-    return Clip(qpos=qpos, qvel=qvel, fps=fps, name=name)
+    return Clip(qpos=qpos, qvel=qvel, fps=fps, name=name, model=model)
 
 
 def clip_names() -> list[str]:
@@ -127,8 +137,8 @@ def clip_names() -> list[str]:
     return sorted(p.stem for p in CLIP_DIR.glob("*.npz"))
 
 
-def load_clip(name_or_path: str | Path) -> Clip:
-    """A shipped clip by name, or a clip file by path; ValueError explains a bad file."""
+def load_clip(name_or_path: str | Path, model: mujoco.MjModel | None = None) -> Clip:
+    """A shipped suite clip by name, or a clip file of `model`'s body by path; ValueError explains a bad file."""
     path = Path(name_or_path)
     if str(name_or_path) in clip_names():
         path = CLIP_DIR / f"{name_or_path}.npz"
@@ -143,6 +153,26 @@ def load_clip(name_or_path: str | Path) -> Clip:
     if missing:
         raise ValueError(f"{path}: missing {missing}; a clip file holds qpos (T, nq), fps and optionally qvel")
     try:
-        return clip_from_qpos(arrays["qpos"], arrays["fps"], arrays.get("qvel"), name=path.stem)
+        return clip_from_qpos(arrays["qpos"], arrays["fps"], arrays.get("qvel"), name=path.stem, model=model)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
+
+
+class ClipLibrary:
+    """One body's clips: those shipped in `directory` (None: none) and clips from frames."""
+
+    def __init__(self, model: mujoco.MjModel, directory: Path | None = None) -> None:
+        self._model = model
+        self._directory = directory
+
+    def names(self) -> list[str]:
+        return [] if self._directory is None else sorted(p.stem for p in self._directory.glob("*.npz"))
+
+    def load(self, name: str) -> Clip:
+        """A shipped clip by name only (never a path: remote callers name clips); KeyError lists the names."""
+        if name not in self.names():
+            raise KeyError(f"unknown clip {name!r}; known clips: {self.names()}")
+        return load_clip(self._directory / f"{name}.npz", self._model)
+
+    def from_qpos(self, qpos: np.ndarray, fps: float, qvel: np.ndarray | None = None) -> Clip:
+        return clip_from_qpos(qpos, fps, qvel, model=self._model)

@@ -1,20 +1,23 @@
-"""Named goal poses of the suite humanoid, defined by joint angles and a root orientation, placed on the floor.
+"""Named goal poses, defined by joint angles and a root orientation, placed on the floor; the suite's poses.
 
-A pose is joint angles (degrees, unnamed joints 0), a root pitch/roll (degrees, about the world y / x axes) and
-`level_pelvis` (turn the root so the pelvis is upright, for poses that bend at the abdomen). The root height is
-computed so the lowest geom sits 1 mm above the floor; velocities are zero. `validate_pose` checks a state:
-penetration no deeper than 1 cm, lowest geom on the floor, joints inside their ranges.
+A pose is joint angles (degrees, unnamed joints 0), a root pitch/roll (degrees, about the world y / x axes,
+applied to the body's base orientation) and `level_pelvis` (turn the root so the pelvis is upright, for poses
+that bend at the abdomen). The root height is computed so the lowest geom sits 1 mm above the floor;
+velocities are zero. `validate_pose` checks a state: no two geoms (body or floor) interpenetrate deeper than
+1 cm, lowest geom on the floor, joints inside their ranges. `PoseLibrary` serves one body's named poses; the
+suite humanoid's are `SUITE_POSES`, the SMPL body's are in `sim.smpl_poses`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
 
-from sim.humanoid import kinematic_model, lowest_point, place_on_ground
+from sim.placement import lowest_point, place_on_ground
+from sim.suite_model import kinematic_model
 
 MAX_PENETRATION = 0.01  # m
 GROUND_TOLERANCE = 0.01  # m: the lowest geom is within this of the floor
@@ -71,7 +74,7 @@ POSES: dict[str, PoseDef] = {
 
 
 def pose_names() -> list[str]:
-    """Names of the built-in poses."""
+    """Names of the suite humanoid's poses."""
     return sorted(POSES)
 
 
@@ -80,9 +83,11 @@ def _quat_from_rotvec(axis: np.ndarray, degrees: float) -> np.ndarray:
     return np.concatenate([[np.cos(half)], np.sin(half) * np.asarray(axis, float)])
 
 
-def pose_qpos(definition: PoseDef) -> np.ndarray:
-    """The placed qpos of a pose definition."""
-    m = kinematic_model()
+def pose_qpos(
+    definition: PoseDef, model: mujoco.MjModel | None = None, base_quat: np.ndarray | None = None
+) -> np.ndarray:
+    """The placed qpos of a pose definition on `model` (default: the suite humanoid)."""
+    m = model or kinematic_model()
     d = mujoco.MjData(m)
     qpos = m.qpos0.copy()
     for name, degrees in definition.joints.items():
@@ -91,6 +96,8 @@ def pose_qpos(definition: PoseDef) -> np.ndarray:
     mujoco.mju_mulQuat(
         quat, _quat_from_rotvec([1, 0, 0], definition.roll), _quat_from_rotvec([0, 1, 0], definition.pitch)
     )
+    if base_quat is not None:
+        mujoco.mju_mulQuat(quat, quat.copy(), np.asarray(base_quat, np.float64))
     if definition.level_pelvis:
         d.qpos[:] = qpos
         mujoco.mj_kinematics(m, d)
@@ -101,21 +108,46 @@ def pose_qpos(definition: PoseDef) -> np.ndarray:
     return place_on_ground(m, d, qpos)
 
 
+class PoseLibrary:
+    """One body's named poses: placed once on first use, served as copies."""
+
+    def __init__(
+        self,
+        model: Callable[[], mujoco.MjModel],
+        definitions: dict[str, PoseDef],
+        base_quat: np.ndarray | None = None,
+    ) -> None:
+        self._model = model  # called lazily: building a body model costs time at import
+        self.definitions = definitions
+        self._base_quat = base_quat
+        self._placed: dict[str, np.ndarray] = {}
+
+    def names(self) -> list[str]:
+        return sorted(self.definitions)
+
+    def get(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) of a named pose (zero velocity); KeyError lists the names."""
+        if name not in self.definitions:
+            raise KeyError(f"unknown pose {name!r}; known poses: {self.names()}")
+        if name not in self._placed:
+            self._placed[name] = pose_qpos(self.definitions[name], self._model(), self._base_quat)
+        return self._placed[name].copy(), np.zeros(self._model().nv)
+
+    def validate(self, qpos: np.ndarray) -> list[str]:
+        return validate_pose(qpos, self._model())
+
+
+SUITE_POSES = PoseLibrary(kinematic_model, POSES)
+
+
 def get_pose(name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(qpos, qvel) of a named pose (zero velocity); KeyError lists the names."""
-    if name not in POSES:
-        raise KeyError(f"unknown pose {name!r}; known poses: {pose_names()}")
-    return _cached_pose(name).copy(), np.zeros(kinematic_model().nv)
+    """(qpos, qvel) of a named suite pose (zero velocity); KeyError lists the names."""
+    return SUITE_POSES.get(name)
 
 
-@functools.cache
-def _cached_pose(name: str) -> np.ndarray:
-    return pose_qpos(POSES[name])
-
-
-def validate_pose(qpos: np.ndarray) -> list[str]:
+def validate_pose(qpos: np.ndarray, model: mujoco.MjModel | None = None) -> list[str]:
     """Problems with a static state (empty when valid): shape, joint ranges, penetration, floor contact."""
-    m = kinematic_model()
+    m = model or kinematic_model()
     qpos = np.asarray(qpos, np.float64)
     if qpos.shape != (m.nq,):
         return [f"qpos must have shape ({m.nq},), got {qpos.shape}"]
@@ -123,6 +155,8 @@ def validate_pose(qpos: np.ndarray) -> list[str]:
         return ["qpos contains NaN or inf"]
     problems = []
     for j in range(1, m.njnt):
+        if not m.jnt_limited[j]:
+            continue
         value, (lo, hi) = qpos[m.jnt_qposadr[j]], m.jnt_range[j]
         if not lo - 1e-6 <= value <= hi + 1e-6:  # float32 round-off of angles at a limit
             problems.append(

@@ -297,6 +297,31 @@ def describe_rewards() -> dict[str, dict[str, Any]]:
     }
 
 
+class SuiteRewards:
+    """This module's library as a backend's reward library, scoring the backend's Features."""
+
+    def __init__(self, extract: Callable[[np.ndarray, np.ndarray, np.ndarray | None], Features]) -> None:
+        self._extract = extract
+
+    def names(self) -> list[str]:
+        return reward_names()
+
+    def describe(self) -> dict[str, dict[str, Any]]:
+        return describe_rewards()
+
+    def parse(self, spec: dict[str, Any]) -> Reward:
+        return parse_reward(spec)
+
+    def states(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None = None) -> Features:
+        """Features of N states: one physics pass, then every reward is numpy over them."""
+        return self._extract(qpos, qvel, ctrl)
+
+    def spec_schema(
+        self, max_depth: int, ref: Callable[[str], str]
+    ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+        return spec_schema(max_depth, ref)
+
+
 # ---- reward objects -----------------------------------------------------------------------------------------
 class Reward:
     """A parsed reward: call it on Features to get one float64 value per state."""
@@ -360,10 +385,14 @@ def _combined_range(combine: str, terms: list[tuple[float, tuple[float, float]]]
 # ---- parsing ------------------------------------------------------------------------------------------------
 def parse_reward(spec: dict[str, Any]) -> Reward:
     """The Reward for a spec (see the module docstring); ValueError says what is wrong and what is allowed."""
-    return _parse(spec, where="reward")
+    return parse_spec(spec, _library_leaf)
 
 
-def _parse(spec: Any, where: str) -> Reward:
+LeafParser = Callable[[dict[str, Any], str], Reward]  # (a spec that is not a composition, where) -> Reward
+
+
+def parse_spec(spec: Any, leaf: LeafParser, where: str = "reward") -> Reward:
+    """A reward spec whose leaves `leaf` parses: any reward library gets the same compositions."""
     if not isinstance(spec, dict):
         raise ValueError(  # noqa: TRY004 (parse_reward's contract: every bad spec is a ValueError, a 422 in the service)
             f"{where}: a reward spec must be a dict with 'name' (and 'params') or 'combine' and 'terms', got {spec!r}"
@@ -391,13 +420,17 @@ def _parse(spec: Any, where: str) -> Reward:
                 )
             if weights == "positive" and weight <= 0:
                 raise ValueError(f"{where}.terms[{i}]: {combine} needs weights > 0, got {weight}")
-            reward = _parse(term_spec, f"{where}.terms[{i}]")
+            reward = parse_spec(term_spec, leaf, f"{where}.terms[{i}]")
             if nonnegative_terms and reward.range[0] < 0:
                 raise ValueError(
                     f"{where}.terms[{i}]: {combine} needs non-negative terms; this one ranges {reward.range}"
                 )
             parsed.append((float(weight), reward))
         return Composition(combine, parsed)
+    return leaf(spec, where)
+
+
+def _library_leaf(spec: dict[str, Any], where: str) -> Reward:
     extra = sorted(set(spec) - {"name", "params"})
     if extra:
         raise ValueError(f"{where}: unknown keys {extra}; a reward is {{'name', 'params'}} or {{'combine', 'terms'}}")
@@ -463,23 +496,41 @@ _WEIGHTS = {  # the weight a term may carry, by what its composition asks
 }
 
 
-def spec_schema(max_depth: int, ref: Callable[[str], str]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+@dataclasses.dataclass(frozen=True)
+class LeafSchema:
+    """What the grammar knows of one named reward: its params' schema (None: it takes none), its sign."""
+
+    params: dict[str, Any] | None
+    nonnegative: bool
+
+
+def spec_schema(
+    max_depth: int, ref: Callable[[str], str], leaves: dict[str, LeafSchema] | None = None
+) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """JSON Schema of the reward specs `parse_reward` accepts, compositions nested down to terms at `max_depth`.
+
+    `leaves` are the named rewards (default: this module's library); another library's names give that
+    library's grammar (the compositions are the same).
 
     Returns the root schema and the definitions it refers to (`ref(name)` makes a reference). Nesting is unrolled
     level by level (no recursive references, which generators cannot follow), and each composition comes in two
     families: any sign, and never negative (what product and geometric need of their terms). Not expressed: how
     many terms a spec holds in all, and `high >= low` of the height rewards.
     """
-    defs: dict[str, dict[str, Any]] = {}
-    for name in _LIBRARY:
-        defs[f"RewardParams_{name}"] = params_schema(name)
+    if leaves is None:
+        leaves = {name: LeafSchema(params_schema(name), entry.range[0] >= 0) for name, entry in _LIBRARY.items()}
+    defs: dict[str, dict[str, Any]] = {
+        f"RewardParams_{name}": leaf.params for name, leaf in leaves.items() if leaf.params is not None
+    }
 
     def leaf(name: str, weight: str | None) -> dict[str, Any]:
         """A library reward as a term carrying `weight` (None: at the top, where a spec has no weight)."""
         key = f"RewardTerm_{name}_{weight or 'top'}"
         if key not in defs:
-            params = {"anyOf": [{"$ref": ref(f"RewardParams_{name}")}, {"type": "null"}]}
+            if leaves[name].params is None:
+                params: dict[str, Any] = {"type": "null"}
+            else:
+                params = {"anyOf": [{"$ref": ref(f"RewardParams_{name}")}, {"type": "null"}]}
             properties = {"name": {"const": name}, "params": params}
             if weight is not None:
                 properties["weight"] = _WEIGHTS[weight]
@@ -493,9 +544,7 @@ def spec_schema(max_depth: int, ref: Callable[[str], str]) -> tuple[dict[str, An
 
     def terms(depth: int, nonnegative: bool, weight: str) -> dict[str, Any]:
         """A term at `depth` (leaves, or compositions while they may still have terms)."""
-        options = [
-            leaf(name, weight) for name, entry in sorted(_LIBRARY.items()) if entry.range[0] >= 0 or not nonnegative
-        ]
+        options = [leaf(name, weight) for name, known in sorted(leaves.items()) if known.nonnegative or not nonnegative]
         if depth < max_depth:
             options.append({"$ref": ref(composition(depth, nonnegative, weight))})
         return {"type": "array", "items": {"anyOf": options}, "minItems": 1}
@@ -528,8 +577,8 @@ def spec_schema(max_depth: int, ref: Callable[[str], str]) -> tuple[dict[str, An
 
     root = {
         "anyOf": [
-            {"enum": reward_names()},
-            *(leaf(name, None) for name in sorted(_LIBRARY)),
+            {"enum": sorted(leaves)},
+            *(leaf(name, None) for name in sorted(leaves)),
             {"$ref": ref(composition(0, False, None))},
         ]
     }

@@ -6,7 +6,6 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
 
-import sim
 from service import library
 from service.schemas import BodiesInfo, ModelInfo
 from service.state import ServiceState, get_state
@@ -33,9 +32,10 @@ def model_info(state: ServiceState) -> dict:
         },
         "inference_buffer_size": 0 if state.buffer is None else len(state.buffer),
         "rewards": names["rewards"],
-        "reward_details": sim.describe_rewards(),
+        "reward_details": state.backend.rewards.describe(),
         "poses": names["poses"],
         "clips": names["clips"],
+        "inits": names["inits"],
         "limits": {
             "max_batch": settings.max_batch,
             "max_steps": settings.max_steps,

@@ -34,14 +34,14 @@ DISCONNECT_POLL_S = 0.2  # how often a recording rollout checks that its client 
 
 
 def _init(state: ServiceState, body: RolloutRequest, clip: Any) -> Any:
-    init = body.init
+    init, backend = body.init, state.backend
     if isinstance(init, str):
+        library.init(init, backend)  # refused here, before any stream starts
         if init == "default" and clip is not None:
             return (clip.qpos[0], clip.qvel[0])  # tracking starts on the motion's first frame
         return init
     if init.pose is not None:
-        return library.pose(init.pose)
-    backend = state.backend
+        return library.pose(init.pose, backend)
     qpos = check_width(init.qpos, backend.nq, "init.qpos").astype(np.float64)
     qvel = (
         np.zeros(backend.nv)

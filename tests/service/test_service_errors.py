@@ -11,6 +11,10 @@ from service_helpers import post_msgpack
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+import sim
+import sim.motions
+import sim.poses
+
 Z = [1.0] * 16
 OBS = [0.0] * 67
 
@@ -189,22 +193,21 @@ def test_a_bug_is_a_json_500_without_traceback_and_the_connection_survives(clien
     assert client.get("/healthz").status_code == 200  # same keep-alive connection
 
 
-class _NoFeatures:
-    """A backend like HumEnv's: the same simulation, but no reward features."""
+class _FewerCapabilities:
+    """The same simulation, declaring one init, no poses and no clips: the service must ask, not assume."""
+
+    inits = ("default",)
 
     def __init__(self, backend):
         self._backend = backend
+        self.poses = sim.poses.PoseLibrary(lambda: backend.model, {})
+        self.clips = sim.motions.ClipLibrary(backend.model, None)
 
     def __getattr__(self, name):
-        if name in ("features", "extract_features"):
-            raise AttributeError(name)
         return getattr(self._backend, name)
 
-    def spec(self):
-        return {"id": "humenv"}
 
-
-def test_a_backend_without_reward_features_refuses_named_rewards_and_lists_no_dmc_names(tiny_checkpoint):
+def test_the_service_lists_and_accepts_only_what_the_backend_declares(tiny_checkpoint):
     import httpx
 
     from service.settings import Settings
@@ -212,16 +215,18 @@ def test_a_backend_without_reward_features_refuses_named_rewards_and_lists_no_dm
 
     with serve_in_thread(Settings(checkpoint=tiny_checkpoint, port=0)) as server:
         state = server.app.state.service
-        state.backend = _NoFeatures(state.backend)
+        state.backend = _FewerCapabilities(state.backend)
         with httpx.Client(base_url=server.url) as client:
-            for path, body in [
-                ("/infer/reward", {"reward": "walk"}),
-                ("/rollout", {"reward": "walk", "steps": 2}),
-                ("/rollout", {"z": Z, "score": "walk", "steps": 2}),
+            info = client.get("/model").json()
+            assert info["poses"] == [] and info["clips"] == [] and info["inits"] == ["default"]
+            for path, body, listed in [
+                ("/infer/goal", {"pose": "t_pose"}, "known poses: []"),
+                ("/infer/tracking", {"clip": "squat"}, "known clips: []"),
+                ("/rollout", {"z": Z, "init": "fall", "steps": 2}, "its inits: ['default']"),
+                ("/rollout", {"z": Z, "init": {"pose": "t_pose"}, "steps": 2}, "known poses: []"),
             ]:
                 answer = client.post(path, json=body)
                 assert answer.status_code == 422, (path, body, answer.text)
-                assert "no reward features" in answer.json()["detail"]
+                assert listed in answer.json()["detail"], answer.text
+                assert answer.headers["content-type"].startswith("application/json")  # no stream started
             assert client.post("/rollout", json={"z": Z, "steps": 2}).status_code == 200
-            info = client.get("/model").json()
-            assert info["poses"] == [] and info["clips"] == []

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import sim
-from sim.humenv import humenv_status
+from sim.humenv_import import humenv_status
 
 AVAILABLE, REASON = humenv_status()
 needs_humenv = pytest.mark.skipif(not AVAILABLE, reason=REASON)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 import sim
-from sim.humanoid import kinematic_model, lowest_point
+from sim.placement import lowest_point
+from sim.suite_model import kinematic_model
 from sim.poses import GROUND_TOLERANCE, MAX_PENETRATION
 
 

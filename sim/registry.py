@@ -1,0 +1,35 @@
+"""The backends by id: `make_backend({"id": ..., **parameters})` builds the one a checkpoint's metadata names."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from sim.backend import Backend
+from sim.humanoid import DMCHumanoid, DMCHumanoidSpec
+from sim.humenv import HumEnvBackend
+
+
+def _make_dmc(spec: dict[str, Any]) -> DMCHumanoid:
+    allowed = {f.name for f in dataclasses.fields(DMCHumanoidSpec)}
+    unknown = sorted(set(spec) - allowed)
+    if unknown:
+        raise ValueError(f"unknown dmc_humanoid parameters {unknown}; allowed: {sorted(allowed)}")
+    return DMCHumanoid(**spec)
+
+
+_BACKENDS = {"dmc_humanoid": _make_dmc, "humenv": lambda spec: HumEnvBackend(**spec)}
+
+
+def backend_ids() -> list[str]:
+    """Ids that `make_backend` knows."""
+    return sorted(_BACKENDS)
+
+
+def make_backend(spec: dict[str, Any] | None = None) -> Backend:
+    """The backend described by `spec` (e.g. a checkpoint's metadata): {"id": ..., **parameters}."""
+    spec = dict(spec or {"id": "dmc_humanoid"})
+    backend_id = spec.pop("id", None)
+    if backend_id not in _BACKENDS:
+        raise ValueError(f"unknown backend id {backend_id!r}; known ids: {backend_ids()}")
+    return _BACKENDS[backend_id](spec)

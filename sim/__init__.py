@@ -11,7 +11,7 @@ from sim.humanoid import DMCHumanoid
 from sim.humenv_import import humenv_status
 from sim.motions import Clip, clip_from_qpos, clip_names, load_clip
 from sim.poses import get_pose, pose_names, validate_pose
-from sim.registry import backend_ids, make_backend
+from sim.registry import backend_ids, checkpoint_backend_spec, make_backend
 from sim.rewards import describe_rewards, parse_reward, reward_names
 from sim.scripts import motion_script_names, play_motion_script
 
@@ -29,6 +29,7 @@ __all__ = [
     "SimulationError",
     "backend_ids",
     "check_init",
+    "checkpoint_backend_spec",
     "clip_from_qpos",
     "clip_names",
     "describe_rewards",

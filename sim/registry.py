@@ -18,12 +18,20 @@ def _make_dmc(spec: dict[str, Any]) -> DMCHumanoid:
     return DMCHumanoid(**spec)
 
 
+# A public Meta Motivo checkpoint carries no metadata of ours: its environment is HumEnv.
+PUBLIC_CHECKPOINT_BACKEND = {"id": "humenv"}
+
 _BACKENDS = {"dmc_humanoid": _make_dmc, "humenv": lambda spec: HumEnvBackend(**spec)}
 
 
 def backend_ids() -> list[str]:
     """Ids that `make_backend` knows."""
     return sorted(_BACKENDS)
+
+
+def checkpoint_backend_spec(metadata: dict[str, Any]) -> Any:
+    """The backend a checkpoint was made for: its metadata's, or HumEnv for a public checkpoint."""
+    return metadata.get("backend", PUBLIC_CHECKPOINT_BACKEND)
 
 
 def make_backend(spec: dict[str, Any] | None = None) -> Backend:

@@ -4,10 +4,21 @@ from pathlib import Path
 
 import pytest
 
-from training.synthetic import synthetic_checkpoint
+import sim
+from training.synthetic import public_humenv_checkpoint, synthetic_checkpoint
+
+HUMENV_AVAILABLE, HUMENV_REASON = sim.humenv_status()
 
 
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tmp_path_factory) -> Path:
     """A folder with config.json, model.safetensors, bfm_metadata.json and inference_buffer.safetensors."""
     return synthetic_checkpoint(tmp_path_factory.mktemp("checkpoints") / "tiny")
+
+
+@pytest.fixture(scope="session")
+def humenv_checkpoint(tmp_path_factory) -> Path:
+    """A public-layout checkpoint at HumEnv's sizes (random weights, no metadata) and a buffer recorded in HumEnv."""
+    if not HUMENV_AVAILABLE:
+        pytest.skip(HUMENV_REASON)
+    return public_humenv_checkpoint(tmp_path_factory.mktemp("checkpoints") / "humenv")

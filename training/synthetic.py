@@ -5,12 +5,14 @@ For tests and benchmarks that need the whole checkpoint layout (model, metadata,
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import torch
 
 import model
+import model.checkpoint
 import sim
 from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig, ModelConfig
 
@@ -30,6 +32,27 @@ def tiny_config() -> ModelConfig:
             actor=ActorConfig(hidden_dim=32),
         ),
     )
+
+
+def humenv_config() -> ModelConfig:
+    """HumEnv's sizes (obs 358, action 69), z 16, hidden 32: the public layout in miniature."""
+    return dataclasses.replace(tiny_config(), obs_dim=358, action_dim=69)
+
+
+def public_humenv_checkpoint(folder: str | Path, buffer_states: int = 240, seed: int = 0) -> Path:
+    """A random-weight checkpoint in the public layout (no metadata of ours: HumEnv is implied) with a buffer
+    recorded in HumEnv by its own policy (`training.inference_buffer`)."""
+    from training.inference_buffer import build_inference_buffer
+
+    folder = Path(folder)
+    torch.manual_seed(seed)
+    bfm = model.BFM(humenv_config(), model.FBNetworks(humenv_config()))
+    bfm.save(folder)
+    (folder / model.checkpoint.METADATA_FILE).unlink()
+    backend = sim.make_backend(sim.checkpoint_backend_spec({}))
+    rows = build_inference_buffer(bfm, backend, buffer_states, episode_length=60, seed=seed, progress=False)
+    model.save_inference_buffer(folder, rows)
+    return folder
 
 
 def random_action_buffer(backend, n: int, seed: int = 0) -> dict[str, np.ndarray]:

@@ -65,7 +65,8 @@ def _read_hdf5(path: Path) -> dict[str, np.ndarray]:
 def next_states(
     arrays: dict[str, np.ndarray], nq: int, nv: int, nu: int, obs_dim: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """(qpos, qvel, ctrl or None, observation or None) of a buffer's next states, float64 (obs float32)."""
+    """(qpos, qvel, ctrl or None, observation or None) of a buffer's next states, checked, in their stored
+    dtypes (a float32 buffer of 500k rows stays half the size; consumers widen exactly where they need to)."""
     qpos, qvel = arrays.get("qpos"), arrays.get("qvel")
     ctrl = arrays.get("ctrl", arrays.get("action"))  # HumEnv's ctrl is the action, as the reference scores it
     obs = arrays.get("observation")
@@ -82,9 +83,4 @@ def next_states(
             raise ValueError(f"'{name}' must be (N, {width}), got {got}")
         if len(array) != len(qpos):
             raise ValueError(f"'{name}' has {len(array)} rows but qpos has {len(qpos)}")
-    return (
-        qpos.astype(np.float64),
-        qvel.astype(np.float64),
-        None if ctrl is None else ctrl.astype(np.float64),
-        None if obs is None else np.ascontiguousarray(obs, dtype=np.float32),
-    )
+    return qpos, qvel, ctrl, None if obs is None else np.ascontiguousarray(obs, dtype=np.float32)

@@ -23,7 +23,7 @@ import weakref
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import resource_tracker, shared_memory
+from multiprocessing import shared_memory
 from typing import Any
 
 import mujoco
@@ -138,8 +138,11 @@ class HumEnvRewards:
     def states(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None = None) -> HumEnvStates:
         """N states with the control applied (the action: HumEnv's ctrl is the action; None: zeros)."""
         m = self.model
-        qpos, qvel = np.atleast_2d(np.asarray(qpos, np.float64)), np.atleast_2d(np.asarray(qvel, np.float64))
-        ctrl = np.zeros((len(qpos), m.nu)) if ctrl is None else np.atleast_2d(np.asarray(ctrl, np.float64))
+        # float32 buffers stay float32 (half the memory of 500k rows; widening to float64 per row is exact)
+        given = [np.asarray(a) for a in (qpos, qvel) + (() if ctrl is None else (ctrl,))]
+        dtype = np.float32 if all(a.dtype == np.float32 for a in given) else np.float64
+        qpos, qvel = np.atleast_2d(np.asarray(qpos, dtype)), np.atleast_2d(np.asarray(qvel, dtype))
+        ctrl = np.zeros((len(qpos), m.nu), dtype) if ctrl is None else np.atleast_2d(np.asarray(ctrl, dtype))
         for name, array, width in (("qpos", qpos, m.nq), ("qvel", qvel, m.nv), ("ctrl", ctrl, m.nu)):
             if array.ndim != 2 or array.shape != (len(qpos), width):
                 raise ValueError(f"{name} must have shape ({len(qpos)}, {width}), got {array.shape}")
@@ -228,13 +231,13 @@ class _Store:
     def _workers(self) -> ProcessPoolExecutor:
         if self._pool is None:
             memory = shared_memory.SharedMemory(create=True, size=self.rows.nbytes)
-            shared = np.ndarray(self.rows.shape, np.float64, buffer=memory.buf)
+            shared = np.ndarray(self.rows.shape, self.rows.dtype, buffer=memory.buf)
             shared[:] = self.rows
             self._pool = ProcessPoolExecutor(
                 max_workers=self.library.processes,
                 mp_context=multiprocessing.get_context("spawn"),  # never fork a process holding torch threads
                 initializer=_worker_init,
-                initargs=(self.library.env_kwargs, memory.name, self.rows.shape),
+                initargs=(self.library.env_kwargs, memory.name, self.rows.shape, self.rows.dtype.str),
             )
             weakref.finalize(self, _release, self._pool, memory)
         return self._pool
@@ -250,16 +253,14 @@ def _release(pool: ProcessPoolExecutor, memory: shared_memory.SharedMemory) -> N
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(env_kwargs: dict[str, Any], memory_name: str, shape: tuple[int, int]) -> None:
+def _worker_init(env_kwargs: dict[str, Any], memory_name: str, shape: tuple[int, int], dtype: str) -> None:
     model = make_humenv_env(env_kwargs).model
-    memory = shared_memory.SharedMemory(name=memory_name)
-    # The parent owns the block: without this, the worker's attach would also register it for unlinking.
-    resource_tracker.unregister(memory._name, "shared_memory")
+    memory = shared_memory.SharedMemory(name=memory_name)  # the parent's resource tracker already knows it
     _WORKER.update(
         model=model,
         data=mujoco.MjData(model),
         memory=memory,  # kept open for the worker's lifetime
-        rows=np.ndarray(shape, np.float64, buffer=memory.buf),
+        rows=np.ndarray(shape, np.dtype(dtype), buffer=memory.buf),
         functions={},
     )
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
@@ -47,7 +46,7 @@ def broken_copies(tiny_checkpoint: Path, tmp: Path) -> dict[str, Path]:
         bad_buffer, {"qpos": np.zeros((3, 5), np.float32), "qvel": np.zeros((3, 27), np.float32)}
     )
     cases["bad_buffer"] = bad_buffer
-    public = tmp / "public"  # the public Meta Motivo layout: no metadata, so the HumEnv backend
+    public = tmp / "public"  # the public layout: no metadata, so HumEnv (absent, or obs 358 against the model's 67)
     shutil.copytree(tiny_checkpoint, public)
     (public / "bfm_metadata.json").unlink()
     cases["public"] = public
@@ -59,8 +58,6 @@ def test_a_bad_checkpoint_stops_startup_with_one_line(tiny_checkpoint, tmp_path,
     from service.__main__ import main
 
     folder = broken_copies(tiny_checkpoint, tmp_path)[case]
-    if case == "public" and importlib.util.find_spec("humenv") is not None:
-        pytest.skip("HumEnv is installed: a public checkpoint starts")
     assert main(["--checkpoint", str(folder), "--port", str(free_port())]) == 1
     captured = capsys.readouterr()
     lines = [line for line in captured.err.splitlines() if line.strip()]

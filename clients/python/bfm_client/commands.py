@@ -132,7 +132,8 @@ def infer(client: Client, args: argparse.Namespace) -> int:
 def rollout(client: Client, args: argparse.Namespace) -> int:
     if args.rrd and args.jsonl:
         raise SystemExit("bfm rollout: --rrd and --jsonl would run two different simulations: give one of them")
-    init = args.init if args.init in ("default", "random", "fall") else {"pose": args.init}
+    named = args.init == "default" or args.init in client.model_info().inits  # the server's backend lists them
+    init = args.init if named else {"pose": args.init}
     task = {
         "z": args.z and np.load(args.z),
         "reward": reward_of(args),

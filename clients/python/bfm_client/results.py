@@ -35,6 +35,7 @@ class ModelInfo:
     reward_details: dict[str, Any] = field(default_factory=dict)
     poses: list[str] = field(default_factory=list)
     clips: list[str] = field(default_factory=list)
+    inits: list[str] = field(default_factory=list)  # the backend's named initial states
     limits: dict[str, float] = field(default_factory=dict)
 
     @classmethod

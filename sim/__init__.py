@@ -15,14 +15,11 @@ from sim.registry import backend_ids, checkpoint_backend_spec, make_backend
 from sim.rewards import describe_rewards, parse_reward, reward_names
 from sim.scripts import motion_script_names, play_motion_script
 
-Humanoid = Backend  # the protocol's earlier name
-
 __all__ = [
     "Backend",
     "Clip",
     "DMCHumanoid",
     "Features",
-    "Humanoid",
     "Init",
     "Reward",
     "RewardLibrary",

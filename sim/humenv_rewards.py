@@ -91,11 +91,18 @@ class HumEnvRewards:
         self.env_kwargs = dict(env_kwargs)  # how workers rebuild the same model
         self.processes = processes or os.cpu_count() or 1
         self._names = _all_tasks()
+        self._described: dict[str, dict[str, Any]] | None = None
+        self._data: mujoco.MjData | None = None  # scratch for in-process scoring (one thread uses a library)
 
     def names(self) -> list[str]:
         return list(self._names)
 
     def describe(self) -> dict[str, dict[str, Any]]:
+        if self._described is None:
+            self._described = self._describe()
+        return self._described
+
+    def _describe(self) -> dict[str, dict[str, Any]]:
         out = {}
         for name in self._names:
             function = _reward_function(name)
@@ -134,6 +141,11 @@ class HumEnvRewards:
                 "(or any name its reward classes parse, e.g. 'move-ego-45-3', 'crawl-0.4-1-u')"
             )
         return HumEnvTask(name, function)
+
+    def scratch(self) -> mujoco.MjData:
+        if self._data is None:
+            self._data = mujoco.MjData(self.model)
+        return self._data
 
     def states(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray | None = None) -> HumEnvStates:
         """N states with the control applied (the action: HumEnv's ctrl is the action; None: zeros)."""
@@ -176,7 +188,6 @@ class _Store:
         self.library = library
         self.rows = rows
         self._scores: OrderedDict[str, np.ndarray] = OrderedDict()
-        self._data: mujoco.MjData | None = None
         self._pool: ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
 
@@ -196,9 +207,7 @@ class _Store:
 
     def _compute(self, name: str, function: Any, rows: np.ndarray) -> np.ndarray:
         if len(rows) < PARALLEL_MIN_ROWS or self.library.processes < 2:
-            if self._data is None:
-                self._data = mujoco.MjData(self.library.model)
-            return score_rows(self.library.model, self._data, function, self.rows[rows])
+            return score_rows(self.library.model, self.library.scratch(), function, self.rows[rows])
         return self._parallel(name, rows)
 
     def _parallel(self, name: str, rows: np.ndarray) -> np.ndarray:

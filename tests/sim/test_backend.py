@@ -32,7 +32,7 @@ def test_dimensions(torque_env, pd_env):
         assert env.control_dt == pytest.approx(0.025)
         assert "head" in env.body_names and "world" not in env.body_names
         assert env.model.nu == 21
-        assert isinstance(env, sim.Humanoid)
+        assert isinstance(env, sim.Backend)
 
 
 def test_set_get_state_round_trip(pd_env):

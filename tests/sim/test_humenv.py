@@ -158,14 +158,19 @@ def test_scores_are_cached_per_task_and_row(env, monkeypatch):
 
 
 @needs_humenv
-def test_parallel_relabelling_equals_in_process(env, monkeypatch):
+def test_parallel_relabelling_equals_in_process_and_logs_its_progress(env, monkeypatch, caplog):
     rows = _random_rows(env, 40, seed=11)
     serial = env.rewards.parse({"name": "crawl-0.4-2-d"})(env.rewards.states(rows["qpos"], rows["qvel"], rows["ctrl"]))
     monkeypatch.setattr(humenv_rewards, "PARALLEL_MIN_ROWS", 10)
     monkeypatch.setattr(humenv_rewards, "CHUNK_ROWS", 7)
+    monkeypatch.setattr(humenv_rewards, "PROGRESS_EVERY_S", 0.0)  # every chunk counts as long
     library = humenv_rewards.HumEnvRewards(env.model, {}, processes=2)
-    parallel = library.parse({"name": "crawl-0.4-2-d"})(library.states(rows["qpos"], rows["qvel"], rows["ctrl"]))
+    with caplog.at_level("INFO", logger="sim.humenv"):
+        parallel = library.parse({"name": "crawl-0.4-2-d"})(library.states(rows["qpos"], rows["qvel"], rows["ctrl"]))
     np.testing.assert_array_equal(parallel, serial)
+    messages = [record.getMessage() for record in caplog.records]
+    assert any(m.startswith("relabelling crawl-0.4-2-d: 7/40 states") for m in messages), messages
+    assert any(m.startswith("relabelled crawl-0.4-2-d: 40 states") for m in messages), messages
 
 
 @needs_humenv

@@ -8,6 +8,7 @@ functions called row by row at each buffer row's next state (RewardWrapper), its
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -31,7 +32,7 @@ TASKS = ["move-ego-0-2", "jump-2", "raisearms-l-h", "rotate-x-5-0.8", "lieongrou
 
 @pytest.fixture(scope="module")
 def server(humenv_checkpoint):
-    with serve_in_thread(Settings(checkpoint=humenv_checkpoint, port=0, max_steps=50)) as running:
+    with serve_in_thread(Settings(checkpoint=humenv_checkpoint, port=0, max_steps=300)) as running:
         yield running
 
 
@@ -223,3 +224,15 @@ def test_a_buffer_without_next_states_stops_startup_naming_what_it_has(humenv_ch
         handle["qpos"] = np.zeros((3, 76), np.float32)
     with pytest.raises(StartupError, match=r"no next-state \['qpos', 'qvel'\].*\['qpos'\]"):
         load_state(Settings(checkpoint=humenv_checkpoint, inference_buffer=file))
+
+
+def test_the_readme_requests_answer_as_documented(client):
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme.split("## Serving metamotivo-S-1 / M-1\n", 1)[1].split("\n## ", 1)[0]
+    requests = re.findall(
+        r"curl -s localhost:8000(/\S+) -H 'content-type: application/json' \\?\s*-d '([^']+)'", section
+    )
+    assert len(requests) == 5, requests  # every POST of the section
+    for path, body in requests:
+        answer = client.post(path, json=json.loads(body))
+        assert answer.status_code == 200, (path, body, answer.text)

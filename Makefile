@@ -19,7 +19,7 @@ $(VENV)/.installed: pyproject.toml clients/python/pyproject.toml
 # Never `pip install humenv`: that PyPI name is an unrelated project.
 humenv: setup
 	@test -n "$(HUMENV_SRC)" || { echo "make humenv: set HUMENV_SRC to HumEnv's source folder"; exit 2; }
-	tmp=$$(mktemp -d) && cp -r "$(HUMENV_SRC)" "$$tmp/humenv" && $(PY) -m pip install -q "$$tmp/humenv" h5py; \
+	tmp=$$(mktemp -d) && cp -r "$(HUMENV_SRC)" "$$tmp/humenv" && $(PY) -m pip install -q "$$tmp/humenv"; \
 	status=$$?; rm -rf "$$tmp"; exit $$status
 
 serve: setup

@@ -135,6 +135,7 @@ def test_compositions_of_humenv_tasks_combine_their_scores(env):
     for combine, expected in [
         ("sum", walk + 0.5 * arms),
         ("min", np.minimum(walk, 0.5 * arms)),
+        ("max", np.maximum(walk, 0.5 * arms)),
         ("product", walk * arms**0.5),
         ("geometric", (walk * arms**0.5) ** (1 / 1.5)),
     ]:

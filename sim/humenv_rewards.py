@@ -4,7 +4,8 @@ A task is named as HumEnv names it (`move-ego-0-2`, `jump-2`, `raisearms-l-h`, .
 are listed, and any name HumEnv's reward classes parse is accepted. A state is scored exactly as Meta
 Motivo's `RewardWrapper` does (HumEnv's `RewardFunction.__call__(model, qpos, qvel, ctrl)`: a fresh MjData,
 the state and control set, `mj_forward`, `compute`); here one MjData per process is reset with
-`mj_resetData` instead of allocated per row, which gives the same numbers (tested) in a sixth of the time.
+`mj_resetData` instead of allocated per row, and only the stages of `mj_forward` that the rewards read are
+run (`_forward_stages`): the same numbers (tested on every task), about ten times faster than `__call__`.
 
 Scoring many rows fans out over worker processes (spawned once, on first need; the rows sit in shared
 memory); a long one logs a progress line. Each task's scores are kept per row (an LRU of tasks), so the
@@ -55,15 +56,36 @@ def _reward_function(name: str) -> Any:
 def score_rows(model: mujoco.MjModel, data: mujoco.MjData, function: Any, rows: np.ndarray) -> np.ndarray:
     """HumEnv's reward of each row [qpos | qvel | ctrl], as `function(model, qpos, qvel, ctrl)` computes it."""
     nq, nv = model.nq, model.nv
+    forward = _forward_stages(model)
     out = np.empty(len(rows))
     for i, row in enumerate(rows):
         mujoco.mj_resetData(model, data)  # the state of a fresh MjData, without allocating one
         data.qpos[:] = row[:nq]
         data.qvel[:] = row[nq : nq + nv]
         data.ctrl[:] = row[nq + nv :]
-        mujoco.mj_forward(model, data)
+        forward(model, data)
         out[i] = function.compute(model, data)
     return out
+
+
+def _forward_stages(model: mujoco.MjModel) -> Any:
+    """What of `mj_forward` HumEnv's rewards read: body poses, centre of mass, position and velocity sensors.
+
+    The same MuJoCo functions `mj_forward` runs for those fields, without collisions, constraints and
+    accelerations: the same numbers (tested on every task) in half the time. A model with sensors that need
+    accelerations gets the whole `mj_forward`.
+    """
+    if np.any(model.sensor_needstage > int(mujoco.mjtStage.mjSTAGE_VEL)):
+        return mujoco.mj_forward
+
+    def stages(m: mujoco.MjModel, d: mujoco.MjData) -> None:
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_sensorPos(m, d)
+        mujoco.mj_comVel(m, d)
+        mujoco.mj_sensorVel(m, d)
+
+    return stages
 
 
 class HumEnvTask:

@@ -115,15 +115,16 @@ def _random_rows(env, n, seed=0):
 
 
 @needs_humenv
-@pytest.mark.parametrize("task", ["move-ego-0-2", "jump-2", "raisearms-l-h", "rotate-x-5-0.8", "lieonground-up"])
-def test_scores_equal_humenvs_reward_function_call_exactly(env, task):
+def test_scores_equal_humenvs_reward_function_call_exactly_on_every_task(env):
+    import humenv
     from humenv.env import make_from_name
 
     rows = _random_rows(env, 30)
-    function = make_from_name(task)
-    expected = [function(env.model, q, v, c) for q, v, c in zip(rows["qpos"], rows["qvel"], rows["ctrl"])]
-    got = env.rewards.parse({"name": task})(env.rewards.states(rows["qpos"], rows["qvel"], rows["ctrl"]))
-    np.testing.assert_array_equal(got, expected)
+    states = env.rewards.states(rows["qpos"], rows["qvel"], rows["ctrl"])
+    for task in [*humenv.ALL_TASKS, "move-ego-45-3", "crawl-0.5-1-u", "jump-1.2", "split-1.2", "crouch-0.3"]:
+        function = make_from_name(task)
+        expected = [function(env.model, q, v, c) for q, v, c in zip(rows["qpos"], rows["qvel"], rows["ctrl"])]
+        np.testing.assert_array_equal(env.rewards.parse({"name": task})(states), expected, err_msg=task)
 
 
 @needs_humenv

@@ -53,7 +53,7 @@ def humenv_rows(env: sim.Backend, n: int, seed: int = 0) -> dict[str, np.ndarray
         except sim.SimulationError:
             obs = env.reset(seed=seed + i + 1)
         qpos, qvel = env.get_state()
-        for key, value in zip(rows, (qpos, qvel, obs, action)):
+        for key, value in zip(rows, (qpos, qvel, obs, action), strict=True):
             rows[key].append(value)
     return {k: np.asarray(v, np.float32) for k, v in rows.items()}
 
@@ -109,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         state = load_state(Settings(checkpoint=folder, inference_buffer=buffer_file, max_samples=1_000_000))
         results["startup_s"] = time.perf_counter() - started
         results["startup_buffer_states"] = len(state.buffer)
+
         def request() -> float:
             started = time.perf_counter()
             tasks.reward_from_spec(state, {"name": "move-ego-0-2"}, RewardInference())

@@ -81,7 +81,7 @@ class DMCHumanoid:
         self.obs_dim = 67
         self.action_dim = m.nu
         self.control_dt = CONTROL_DT
-        self.n_substeps = int(round(CONTROL_DT / m.opt.timestep))
+        self.n_substeps = round(CONTROL_DT / m.opt.timestep)
         self.body_names = [m.body(i).name for i in range(1, m.nbody)]  # without the world body
         self.joint_names = [m.joint(i).name for i in range(1, m.njnt)]  # hinges, in qpos order
         self.actuator_names = [m.actuator(i).name for i in range(m.nu)]  # action order

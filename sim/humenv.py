@@ -135,4 +135,4 @@ class HumEnvBackend:
         qpos, qvel = np.atleast_2d(qpos), np.atleast_2d(qvel)
         if qpos.shape[0] != qvel.shape[0]:
             raise ValueError(f"qpos has {qpos.shape[0]} rows but qvel has {qvel.shape[0]}")
-        return np.stack([self.observation_from_state(p, v) for p, v in zip(qpos, qvel)])
+        return np.stack([self.observation_from_state(p, v) for p, v in zip(qpos, qvel, strict=True)])

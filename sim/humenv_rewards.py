@@ -14,6 +14,7 @@ second request for a task, or for a subset of rows already scored, costs no phys
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import multiprocessing
@@ -153,10 +154,8 @@ class HumEnvRewards:
             )
         function = None
         if isinstance(name, str):
-            try:
+            with contextlib.suppress(ValueError):  # no reward class parses it: refused just below
                 function = _reward_function(name)
-            except ValueError:
-                pass
         if function is None or type(function).__name__ == "ZeroReward":
             raise ValueError(
                 f"{where}: unknown HumEnv task {name!r}; HumEnv's tasks: {self._names} "
@@ -238,7 +237,7 @@ class _Store:
         chunks = [rows[i : i + CHUNK_ROWS] for i in range(0, len(rows), CHUNK_ROWS)]
         futures = [pool.submit(_worker_score, name, chunk) for chunk in chunks]
         out, done = [], 0
-        for chunk, future in zip(chunks, futures):
+        for chunk, future in zip(chunks, futures, strict=True):
             out.append(future.result())
             done += len(chunk)
             now = time.perf_counter()

@@ -59,8 +59,8 @@ def load_suite_model(actuation: Literal["torque", "pd"] = "torque") -> mujoco.Mj
 
 def _inline_includes(text: str, assets: dict[str, str]) -> str:
     """The suite XML with its `<include file=...>` elements replaced by the files' contents."""
-    for name, body in assets.items():
-        body = re.sub(r"<!--.*?-->", "", body, flags=re.DOTALL)
+    for name, included in assets.items():
+        body = re.sub(r"<!--.*?-->", "", included, flags=re.DOTALL)
         body = re.sub(r"^\s*<mujoco[^>]*>|</mujoco>\s*$", "", body.strip())
         text = text.replace(f'<include file="{name}"/>', body)
     return text

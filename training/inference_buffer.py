@@ -57,7 +57,7 @@ def build_inference_buffer(
                 except sim.SimulationError:
                     break
                 qpos, qvel = backend.get_state()
-                for key, value in zip(rows, (qpos, qvel, action, obs)):
+                for key, value in zip(rows, (qpos, qvel, action, obs), strict=True):
                     rows[key][filled] = value
                 filled += 1
                 bar.update(1)

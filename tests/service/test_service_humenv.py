@@ -66,7 +66,8 @@ def _humenv_rewards(task: str, buffer: dict) -> np.ndarray:
     function = make_from_name(task)
     model_ = sim.make_backend({"id": "humenv"}).model
     return np.array(
-        [function(model_, q, v, a) for q, v, a in zip(buffer["qpos"], buffer["qvel"], buffer["action"])], np.float32
+        [function(model_, q, v, a) for q, v, a in zip(buffer["qpos"], buffer["qvel"], buffer["action"], strict=True)],
+        np.float32,
     )
 
 
@@ -175,7 +176,7 @@ def test_tracking_from_qpos_is_resampled_to_30_hz(client, bfm, buffer, humenv_en
     qpos = buffer["qpos"][:4].astype(np.float64)  # one episode's first frames, at 30 Hz
     answer = client.post("/infer/tracking", json={"qpos": qpos.tolist(), "fps": 30})
     clip = sim.make_backend({"id": "humenv"}).clips.from_qpos(qpos, 30)
-    obs = np.stack([_humenv_observation(humenv_env, q, v) for q, v in zip(clip.qpos, clip.qvel)])
+    obs = np.stack([_humenv_observation(humenv_env, q, v) for q, v in zip(clip.qpos, clip.qvel, strict=True)])
     np.testing.assert_allclose(answer.json()["z"], bfm.infer_tracking(obs[1:]).numpy(), atol=1e-5)
     slow = client.post("/infer/tracking", json={"qpos": qpos.tolist(), "fps": 10}).json()
     assert slow["steps"] == 9 and slow["control_dt"] == pytest.approx(1 / 30)  # 0.3 s at 30 Hz: 10 frames

@@ -109,7 +109,7 @@ def _random_rows(env, n, seed=0):
         action = rng.uniform(-1, 1, 69)
         env.step(action)
         qpos, qvel = env.get_state()
-        for key, value in zip(rows, (qpos, qvel, action)):
+        for key, value in zip(rows, (qpos, qvel, action), strict=True):
             rows[key].append(value)
     return {k: np.array(v) for k, v in rows.items()}
 
@@ -123,7 +123,9 @@ def test_scores_equal_humenvs_reward_function_call_exactly_on_every_task(env):
     states = env.rewards.states(rows["qpos"], rows["qvel"], rows["ctrl"])
     for task in [*humenv.ALL_TASKS, "move-ego-45-3", "crawl-0.5-1-u", "jump-1.2", "split-1.2", "crouch-0.3"]:
         function = make_from_name(task)
-        expected = [function(env.model, q, v, c) for q, v, c in zip(rows["qpos"], rows["qvel"], rows["ctrl"])]
+        expected = [
+            function(env.model, q, v, c) for q, v, c in zip(rows["qpos"], rows["qvel"], rows["ctrl"], strict=True)
+        ]
         np.testing.assert_array_equal(env.rewards.parse({"name": task})(states), expected, err_msg=task)
 
 

@@ -6,8 +6,8 @@ import pytest
 
 import sim
 from sim.placement import lowest_point
-from sim.suite_model import kinematic_model
 from sim.poses import GROUND_TOLERANCE, MAX_PENETRATION
+from sim.suite_model import kinematic_model
 
 
 def test_at_least_ten_poses():

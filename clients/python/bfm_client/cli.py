@@ -92,7 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     _task_options(rollout, rollout=True)
     rollout.add_argument("--steps", type=int, help="control steps (default: the clip's length or 200)")
     rollout.add_argument("--seed", type=int, help="seed of the initial state and noise")
-    rollout.add_argument("--init", default="default", help="an init GET /model lists (default, fall, ...) or a pose name")
+    rollout.add_argument(
+        "--init", default="default", help="an init GET /model lists (default, fall, ...) or a pose name"
+    )
     rollout.add_argument("--score", metavar="NAME", help="a reward to report per frame")
     rollout.add_argument("--rrd", metavar="FILE.rrd", help="save the server's rerun recording (open: rerun FILE.rrd)")
     rollout.add_argument("--jsonl", metavar="FILE.jsonl", help="save every frame and the summary as JSON Lines")

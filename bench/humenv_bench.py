@@ -3,9 +3,10 @@
     python -m bench.humenv_bench [--states 500000] [--relabel-states 40000] [--out DIR]
 
 - relabelling throughput: HumEnv's reward function per state, in this process and on every core;
-- start-up (`service.state.load_state`) with a generated Meta Motivo-style HDF5 buffer of `--states` rows and
+- start-up (`service.state.load_checkpoint`) with a generated Meta Motivo-style HDF5 buffer of `--states` rows and
   a random-weight checkpoint of metamotivo-S-1's sizes (z 256, B 256 x 2, F and actor 1024 x 2);
-- the first request for a task on that buffer (relabels every row) against the second (cached).
+- the first relabelling of a task on that buffer (scores every row) against the second (cached scores: one
+  weighted sum; the service's z cache would answer a repeated request without even that).
 States are HumEnv's own (random actions from its resets), repeated to the sizes asked.
 """
 
@@ -94,30 +95,28 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "s1-like"
-        model.BFM(S1_LIKE, model.FBNetworks(S1_LIKE)).save(folder)
+        model.save(model.BFM(S1_LIKE, model.FBNetworks(S1_LIKE)), folder)
         (folder / model.checkpoint.METADATA_FILE).unlink()
         buffer_file = Path(tmp) / f"buffer_inference_{args.states}.hdf5"
         with h5py.File(buffer_file, "w") as handle:
             for key, value in repeated(base, args.states).items():
                 handle[key if key == "action" else f"next_{key}"] = value
-        from service import tasks
-        from service.schemas import RewardInference
         from service.settings import Settings
-        from service.state import load_state
+        from service.state import load_checkpoint
 
         started = time.perf_counter()
-        state = load_state(Settings(checkpoint=folder, inference_buffer=buffer_file, max_samples=1_000_000))
+        checkpoint = load_checkpoint(Settings(checkpoint=folder, inference_buffer=buffer_file))
         results["startup_s"] = time.perf_counter() - started
-        results["startup_buffer_states"] = len(state.buffer)
+        results["startup_buffer_states"] = len(checkpoint.buffer)
+        task = checkpoint.backend.rewards.parse({"name": "move-ego-0-2"})
 
         def request() -> float:
             started = time.perf_counter()
-            tasks.reward_from_spec(state, {"name": "move-ego-0-2"}, RewardInference())
+            checkpoint.buffer.infer(task, "plain")
             return time.perf_counter() - started
 
         results["first_request_s"] = request()  # relabels every row
         results["second_request_s"] = min(request() for _ in range(5))  # the cached scores: one weighted sum
-        state.close()
     results["second_vs_first"] = results["second_request_s"] / results["first_request_s"]
     results["model"] = dataclasses.asdict(S1_LIKE)["archi"]
     text = json.dumps(results, indent=2)

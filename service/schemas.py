@@ -384,7 +384,9 @@ class RolloutRequest(Request):
         json_schema_extra={"x-bfm-maximum": "max_steps"},
     )
     seed: int | None = Field(None, ge=0, le=MAX_SEED)
-    init: Named("inits") | InitState = Field("default", description="an init the backend lists (GET /model), or a state")
+    init: Named("inits") | InitState = Field(
+        "default", description="an init the backend lists (GET /model), or a state"
+    )
     mean: bool = True
     format: Literal["jsonl", "rrd"] = "jsonl"
     bodies: bool = Field(

@@ -1,8 +1,8 @@
 """Everything the server holds while it runs: the loaded checkpoint, and the runtime built on it in the lifespan.
 
 `load_checkpoint` reads and checks a checkpoint folder once (the model, its backend, the inference buffer with
-B(s') and the backend's reward states cached, so that reward inference is a weighted sum over cached rows). `ServiceState`
-declares every resource a request may use; the app's lifespan builds it and closes it.
+B(s') and the backend's reward states cached, so that reward inference is a weighted sum over cached rows).
+`ServiceState` declares every resource a request may use; the app's lifespan builds it and closes it.
 """
 
 from __future__ import annotations

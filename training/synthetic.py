@@ -47,7 +47,7 @@ def public_humenv_checkpoint(folder: str | Path, buffer_states: int = 240, seed:
     folder = Path(folder)
     torch.manual_seed(seed)
     bfm = model.BFM(humenv_config(), model.FBNetworks(humenv_config()))
-    bfm.save(folder)
+    model.save(bfm, folder)
     (folder / model.checkpoint.METADATA_FILE).unlink()
     backend = sim.make_backend(sim.checkpoint_backend_spec({}))
     rows = build_inference_buffer(bfm, backend, buffer_states, episode_length=60, seed=seed, progress=False)

@@ -218,13 +218,13 @@ def test_meta_motivos_hdf5_buffer_serves_the_same_z(humenv_checkpoint, buffer, b
 
 
 def test_a_buffer_without_next_states_stops_startup_naming_what_it_has(humenv_checkpoint, tmp_path):
-    from service.state import StartupError, load_state
+    from service.state import StartupError, load_checkpoint
 
     file = tmp_path / "current_only.hdf5"
     with h5py.File(file, "w") as handle:
         handle["qpos"] = np.zeros((3, 76), np.float32)
     with pytest.raises(StartupError, match=r"no next-state \['qpos', 'qvel'\].*\['qpos'\]"):
-        load_state(Settings(checkpoint=humenv_checkpoint, inference_buffer=file))
+        load_checkpoint(Settings(checkpoint=humenv_checkpoint, inference_buffer=file))
 
 
 def test_the_readme_requests_answer_as_documented(client):
@@ -237,3 +237,14 @@ def test_the_readme_requests_answer_as_documented(client):
     for path, body in requests:
         answer = client.post(path, json=json.loads(body))
         assert answer.status_code == 200, (path, body, answer.text)
+
+
+def test_the_openapi_schema_offers_humenvs_names(client):
+    import humenv
+
+    schema = client.get("/openapi.json").json()
+    components = schema["components"]["schemas"]
+    assert sorted(components["RewardSpec"]["anyOf"][0]["enum"]) == sorted(humenv.ALL_TASKS)
+    text = json.dumps(schema)
+    assert '"enum": ["default", "fall", "default_and_fall"]' in text  # the inits /rollout takes
+    assert '"const": "walk"' not in text  # no dm_control reward is offered

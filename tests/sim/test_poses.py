@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 import sim
-from sim.humanoid import kinematic_model, lowest_point
+from sim.placement import lowest_point
 from sim.poses import GROUND_TOLERANCE, MAX_PENETRATION
+from sim.suite_model import kinematic_model
 
 
 def test_at_least_ten_poses():

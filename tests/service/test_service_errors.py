@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 from bfm_client import codec
 from service_helpers import post_msgpack
-from websockets.exceptions import ConnectionClosed
+from starlette.routing import Route, WebSocketRoute
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
+
+from service.main import create_app
+from service.settings import Settings
+from service.testing import serve_in_thread
 
 Z = [1.0] * 16
 OBS = [0.0] * 67
@@ -82,13 +90,18 @@ def test_nan_and_infinity_are_refused_in_json_and_msgpack(client):
         assert big.status_code == 422 and "beyond +/-1e+06" in big.json()["detail"], big.text
 
 
-def test_undecodable_bodies_are_400(client):
+def test_undecodable_bodies_are_refused_with_what_failed(client):
     answer = client.post("/act", content=b"\xc1\x00", headers={"content-type": codec.MSGPACK})
-    assert answer.status_code == 400 and "msgpack" in answer.json()["detail"]
-    fake = codec.packb({"obs": {"__ndarray__": True, "dtype": "|O", "shape": [1], "data": b"x"}})
-    assert client.post("/act", content=fake, headers={"content-type": codec.MSGPACK}).status_code == 400
+    assert answer.status_code == 400 and "invalid msgpack body" in answer.json()["detail"]
+    # 8 bytes: one object pointer, so only the codec's dtype guard stands between this body and numpy.
+    fake = codec.packb({"obs": {"__ndarray__": True, "dtype": "|O", "shape": [1], "data": b"x" * 8}})
+    answer = client.post("/act", content=fake, headers={"content-type": codec.MSGPACK})
+    assert (
+        answer.status_code == 400
+        and answer.json()["detail"] == "invalid msgpack body: array dtype object is not allowed"
+    )
     answer = client.post("/act", content=b"{not json", headers={"content-type": "application/json"})
-    assert 400 <= answer.status_code < 500
+    assert answer.status_code == 422 and "JSON decode error" in answer.json()["detail"], answer.text
 
 
 def test_unknown_route_is_a_json_404(client):
@@ -104,18 +117,63 @@ def test_deep_reward_composition_is_refused(client):
     assert answer.status_code == 422 and "nest" in answer.json()["detail"]
 
 
-def test_api_key_protects_everything_but_health(strict_server, strict_client):
-    import httpx
+def _routes(routes) -> Iterator:
+    # Included routers nest their routes in FastAPI >= 0.120; older versions list them flat.
+    for route in routes:
+        inner = getattr(route, "original_router", None)
+        yield from _routes(inner.routes) if inner is not None else (route,)
 
+
+def app_routes() -> list[tuple[str, str]]:
+    """(method, path) of every route the app serves, "WS" for WebSockets: the docs' own routes included."""
+    app = create_app(Settings(checkpoint=Path("unused")))  # routes only: the lifespan (loading) never runs
+    found = {("WS", r.path) for r in _routes(app.routes) if isinstance(r, WebSocketRoute)}
+    found |= {("GET", r.path) for r in app.routes if isinstance(r, Route) and "GET" in (r.methods or ())}
+    methods = {"get", "put", "post", "delete", "patch", "head", "options"}
+    found |= {(m.upper(), path) for path, item in app.openapi()["paths"].items() for m in item if m in methods}
+    return sorted(found)
+
+
+ROUTES = app_routes()
+OPEN_PATHS = {"/healthz", "/readyz"}
+
+
+def test_the_route_list_finds_every_known_route():
+    paths = {path for _, path in ROUTES}
+    expected = {"/infer/reward", "/infer/goal", "/infer/tracking", "/act", "/act/stream", "/value", "/rollout"}
+    assert expected | {"/model", "/metrics", "/docs", "/openapi.json"} | OPEN_PATHS <= paths, paths
+
+
+@pytest.mark.parametrize(
+    ("method", "path"), [pytest.param(m, p, id=f"{m} {p}") for m, p in ROUTES if p not in OPEN_PATHS]
+)
+def test_api_key_protects_every_route(strict_server, method, path):
+    if method == "WS":
+        url = strict_server.url.replace("http", "ws") + path
+        for headers in ({}, {"X-API-Key": "wrong"}):
+            with pytest.raises(InvalidStatus) as refused, connect(url, additional_headers=headers):
+                pass
+            assert refused.value.response.status_code == 403  # refused at the handshake
+        return
+    almost = strict_server.settings.api_key.get_secret_value()[:-1]
+    with httpx.Client(base_url=strict_server.url, timeout=30) as anonymous:
+        for headers in ({}, {"X-API-Key": "wrong"}, {"X-API-Key": almost}):
+            answer = anonymous.request(method, path, json={"obs": OBS, "z": Z}, headers=headers)
+            assert answer.status_code == 401, (headers, answer.text)
+            assert "X-API-Key" in answer.json()["detail"] and answer.headers["www-authenticate"] == "X-API-Key"
+
+
+def test_health_needs_no_key_and_the_key_opens_the_rest(strict_server, strict_client):
     with httpx.Client(base_url=strict_server.url) as anonymous:
         assert anonymous.get("/healthz").status_code == 200
         assert anonymous.get("/readyz").status_code == 200
-        for path in ("/model", "/metrics", "/openapi.json"):
-            assert anonymous.get(path).status_code == 401
-        wrong = anonymous.post("/act", json={"obs": OBS, "z": Z}, headers={"X-API-Key": "wrong"})
-        assert wrong.status_code == 401 and "X-API-Key" in wrong.json()["detail"]
     assert strict_client.get("/model").status_code == 200
+    assert strict_client.get("/docs").status_code == 200
     assert strict_client.post("/act", json={"obs": OBS, "z": Z}).status_code == 200
+    url = strict_server.url.replace("http", "ws") + "/act/stream"
+    with connect(url, additional_headers={"X-API-Key": strict_client.headers["X-API-Key"]}) as ws:
+        ws.send(json.dumps({"obs": OBS, "z": Z}))
+        assert len(json.loads(ws.recv())["action"]) == 21
 
 
 def test_an_oversized_websocket_message_closes_the_stream_with_1009(strict_server):
@@ -125,16 +183,6 @@ def test_an_oversized_websocket_message_closes_the_stream_with_1009(strict_serve
         with pytest.raises(ConnectionClosed) as closed:
             ws.recv(timeout=10)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
-
-
-def test_websocket_needs_the_api_key(strict_server):
-    url = strict_server.url.replace("http", "ws") + "/act/stream"
-    with pytest.raises((ConnectionClosed, Exception)), connect(url) as ws:
-        ws.send(json.dumps({"obs": OBS, "z": Z}))
-        ws.recv()
-    with connect(url, additional_headers={"X-API-Key": "test-key-0123456789"}) as ws:
-        ws.send(json.dumps({"obs": OBS, "z": Z}))
-        assert len(json.loads(ws.recv())["action"]) == 21
 
 
 def test_oversized_bodies_are_413(strict_client):
@@ -158,11 +206,6 @@ def test_oversized_bodies_are_413(strict_client):
 
 def test_without_an_inference_buffer_reward_by_name_is_a_clear_4xx(tiny_checkpoint, tmp_path):
     import shutil
-
-    import httpx
-
-    from service.settings import Settings
-    from service.testing import serve_in_thread
 
     folder = tmp_path / "no_buffer"
     shutil.copytree(tiny_checkpoint, folder)
@@ -205,11 +248,6 @@ class _NoFeatures:
 
 
 def test_a_backend_without_reward_features_refuses_named_rewards_and_lists_no_dmc_names(tiny_checkpoint):
-    import httpx
-
-    from service.settings import Settings
-    from service.testing import serve_in_thread
-
     with serve_in_thread(Settings(checkpoint=tiny_checkpoint, port=0)) as server:
         state = server.app.state.service
         state.backend = _NoFeatures(state.backend)

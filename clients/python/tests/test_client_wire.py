@@ -6,6 +6,7 @@ import json
 
 import httpx
 import numpy as np
+import pytest
 from bfm_client import Client, codec
 from bfm_client.calls import act, rollout_item
 from bfm_client.protocol import MSGPACK_MIN_VALUES, StreamDecoder, request_parts
@@ -57,3 +58,19 @@ def test_stream_decoder_handles_split_chunks_in_both_formats():
         items = [item for i in range(0, len(content), 7) for item in decoder.feed(content[i : i + 7])]
         items += decoder.feed(b"", final=True)
         assert [type(i).__name__ for i in items] == ["Frame", "Summary"] and items[1].status == "done"
+
+
+@pytest.mark.parametrize(
+    ("dtype", "shape"),
+    [("|O", [2]), ("<U3", [2]), ("V8", [2])],  # object pointers, unicode, raw void: never decoded
+)
+def test_the_codec_refuses_non_numeric_dtypes_of_the_right_size(dtype, shape):
+    size = np.dtype(dtype).itemsize * int(np.prod(shape))  # passes the size check: only the dtype guard refuses
+    message = codec.packb({"x": {"__ndarray__": True, "dtype": dtype, "shape": shape, "data": b"\x00" * size}})
+    with pytest.raises(ValueError, match=r"array dtype .* is not allowed"):
+        codec.unpackb(message)
+
+
+def test_the_codec_refuses_to_encode_an_object_array():
+    with pytest.raises(TypeError, match="cannot encode an array of dtype object"):
+        codec.packb({"x": np.array([object(), object()], dtype=object)})

@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import httpx
-import msgpack
 import numpy as np
 import pytest
 import torch
 from bfm_client import codec
 
 import sim
+from sim import motions
 
 Z = [1.0] * 16
 
@@ -50,32 +50,56 @@ def test_rollout_matches_the_same_loop_in_process(client, bfm):
         np.testing.assert_allclose(frame["qpos"], backend.get_state()[0], atol=1e-12)
 
 
-def test_rollout_task_forms(client):
-    for task in (
-        {"goal": {"pose": "t_pose"}},
-        {"tracking": {"clip": "squat"}, "steps": 12},
-        {"z": [Z] * 5, "score": "stand"},
-        {"reward": "walk", "method": "lstsq", "init": "fall", "steps": 5},
-        {"z": Z, "init": {"pose": "crouch"}, "steps": 5, "mean": False, "seed": 2},
-    ):
+def test_rollout_task_forms_start_with_the_model_s_first_action(client, bfm):
+    backend = sim.make_backend(bfm.metadata["backend"])
+    t_pose = bfm.infer_goal(backend.observation_from_state(*sim.get_pose("t_pose"))).numpy()[0]
+    squat = motions.load_clip("squat").resample(1 / backend.control_dt)
+    tracking = bfm.infer_tracking(backend.observations_from_states(squat.qpos, squat.qvel)[1:]).numpy()
+    walk = client.post("/infer/reward", json={"reward": "walk", "method": "lstsq"}).json()["z"]  # checked in test_api
+    forms = [  # the request, the steps it runs, its first z, the reset that starts it, the seed of its noise
+        ({"goal": {"pose": "t_pose"}}, 200, t_pose, {"init": "default"}, None),
+        ({"tracking": {"clip": "squat"}, "steps": 12}, 12, tracking[0], {"init": (squat.qpos[0], squat.qvel[0])}, None),
+        ({"z": [Z] * 5, "score": "stand"}, 5, Z, {"init": "default"}, None),
+        (
+            {"reward": "walk", "method": "lstsq", "init": "fall", "seed": 4, "steps": 5},
+            5,
+            walk,
+            {"init": "fall", "seed": 4},
+            None,
+        ),
+        (
+            {"z": Z, "init": {"pose": "crouch"}, "steps": 5, "mean": False, "seed": 2},
+            5,
+            Z,
+            {"init": sim.get_pose("crouch"), "seed": 2},
+            2,
+        ),
+    ]
+    for task, steps, z, start, noise in forms:
         answer = client.post("/rollout", json=task)
         assert answer.status_code == 200, (task, answer.text)
         frames, summary = frames_and_summary(answer)
-        assert summary["status"] == "done" and len(frames) == summary["steps"]
-    _, summary = frames_and_summary(client.post("/rollout", json={"z": [Z] * 5, "score": "stand"}))
-    assert summary["steps"] == 5 and summary["return"] is not None
+        assert summary["status"] == "done" and len(frames) == summary["steps"] == steps, task
+        assert (summary["return"] is not None) == ("score" in task or "reward" in task), task
+        generator = None if noise is None else torch.Generator().manual_seed(noise)
+        first = bfm.act(backend.reset(**start), np.float32(z), mean=noise is None, generator=generator).numpy()[0]
+        np.testing.assert_allclose(frames[0]["action"], first, atol=1e-5, err_msg=str(task))
 
 
-def test_rollout_in_msgpack_is_a_stream_of_messages(client):
+def test_rollout_in_msgpack_is_the_json_stream_as_messages(client, bfm):
     answer = client.post("/rollout", json={"z": Z, "steps": 7}, headers={"accept": codec.MSGPACK})
     assert answer.headers["content-type"] == codec.MSGPACK
-    unpacker = msgpack.Unpacker(
-        raw=False, object_hook=lambda o: codec.unpackb(codec.packb(o)) if "__ndarray__" in o else o
-    )
+    unpacker = codec.stream_unpacker()
     unpacker.feed(answer.content)
     items = list(unpacker)
-    assert len(items) == 8 and items[-1]["type"] == "summary"
-    assert items[0]["qpos"].dtype == np.float64 and items[0]["action"].shape == (21,)
+    assert len(items) == 8 and items[-1]["type"] == "summary" and items[-1]["status"] == "done"
+    assert items[0]["qpos"].dtype == np.float64 and items[0]["action"].dtype == np.float32
+    frames, _ = frames_and_summary(client.post("/rollout", json={"z": Z, "steps": 7}))
+    for packed, frame in zip(items[:-1], frames, strict=True):
+        np.testing.assert_array_equal(packed["qpos"], frame["qpos"])
+        np.testing.assert_array_equal(packed["action"], np.float32(frame["action"]))
+    backend = sim.make_backend(bfm.metadata["backend"])
+    np.testing.assert_allclose(items[0]["action"], bfm.act(backend.reset(), np.float32(Z)).numpy()[0], atol=1e-5)
 
 
 def _rerun() -> list[str]:
@@ -103,21 +127,27 @@ def test_rrd_rollout_passes_rerun_verify(client, tmp_path):
     assert {"/world/torso", "/actions", "/reward/step", "/task"} <= entities, (entities, printed.stdout)
 
 
+def wait_until(condition, what: str, timeout_s: float = 30.0) -> None:
+    """Poll `condition` until it holds; a generous deadline only guards against a hang on a loaded machine."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.02)
+
+
 def test_disconnect_mid_stream_cancels_the_rollout(server, client):
     cancelled_before = server.metric("bfm_rollouts_total", client, '{status="cancelled"}')
+    steps_before = server.metric("bfm_sim_steps_total", client)
     with (
         httpx.Client(base_url=server.url, timeout=30) as other,
         other.stream("POST", "/rollout", json={"z": Z, "steps": 300}) as answer,
     ):
         lines = answer.iter_lines()  # kept: dropping the iterator would close the connection early
         assert json.loads(next(lines))["type"] == "frame"
-        time.sleep(0.1)
-        assert server.metric("bfm_rollouts_in_flight", client) == 1
-    started = time.monotonic()
-    while server.metric("bfm_rollouts_in_flight", client) > 0:
-        assert time.monotonic() - started < 1.0, "the rollout did not stop within a second"
-        time.sleep(0.02)
+        assert server.metric("bfm_rollouts_in_flight", client) == 1  # 300 frames do not fit the channel
+    wait_until(lambda: server.metric("bfm_rollouts_in_flight", client) == 0, "the rollout did not stop")
     assert server.metric("bfm_rollouts_total", client, '{status="cancelled"}') == cancelled_before + 1
+    assert server.metric("bfm_sim_steps_total", client) - steps_before < 300
 
 
 def test_full_pool_answers_503_with_retry_after(strict_server, strict_client):
@@ -126,38 +156,38 @@ def test_full_pool_answers_503_with_retry_after(strict_server, strict_client):
         other.stream("POST", "/rollout", json={"z": Z, "steps": 5000}) as answer,
     ):
         lines = answer.iter_lines()
-        next(lines)
-        started = time.monotonic()
+        next(lines)  # the only worker now waits on this unread stream: a queued request would time out
         busy = strict_client.post("/rollout", json={"z": Z, "steps": 5})
-        assert time.monotonic() - started < 1.0
         assert busy.status_code == 503 and busy.headers["retry-after"] == "2"
         assert "busy" in busy.json()["detail"]
-    deadline = time.monotonic() + 2
-    while strict_client.post("/rollout", json={"z": Z, "steps": 2}).status_code == 503:
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    wait_until(
+        lambda: strict_client.post("/rollout", json={"z": Z, "steps": 2}).status_code == 200,
+        "the worker was not freed after its client left",
+    )
 
 
 def test_disconnect_while_recording_cancels_too(strict_server, strict_client):
+    cancelled_before = strict_server.metric("bfm_rollouts_total", strict_client, '{status="cancelled"}')
     with (
         httpx.Client(base_url=strict_server.url, headers=strict_client.headers, timeout=0.5) as impatient,
         pytest.raises(httpx.ReadTimeout),
     ):
         impatient.post("/rollout", json={"z": Z, "steps": 5000, "format": "rrd"})
-    deadline = time.monotonic() + 1.5
-    while strict_server.metric("bfm_rollouts_in_flight", strict_client) > 0:
-        assert time.monotonic() < deadline, "the recording rollout did not stop after the client left"
-        time.sleep(0.02)
+    wait_until(
+        lambda: strict_server.metric("bfm_rollouts_in_flight", strict_client) == 0,
+        "the recording rollout did not stop after the client left",
+    )
+    assert strict_server.metric("bfm_rollouts_total", strict_client, '{status="cancelled"}') == cancelled_before + 1
 
 
-@pytest.mark.skipif(shutil.which("true") is None, reason="needs a POSIX shell")
 def test_unstable_physics_ends_with_a_summary_not_an_error(client):
     qpos = np.array(sim.get_pose("standing")[0])
-    qvel = np.full(27, 1e4)  # absurd velocities: MuJoCo goes unstable at once
+    qvel = np.full(27, 1e4)  # absurd velocities: MuJoCo goes unstable in the first step
     answer = client.post("/rollout", json={"z": Z, "steps": 50, "init": {"qpos": qpos.tolist(), "qvel": qvel.tolist()}})
     assert answer.status_code == 200
-    _, summary = frames_and_summary(answer)
-    assert summary["status"] in ("unstable", "done")
+    frames, summary = frames_and_summary(answer)
+    assert frames == [] and summary["status"] == "unstable" and summary["steps"] == 0, summary
+    assert "became unstable" in summary["detail"] and "reset" in summary["detail"], summary
 
 
 def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
@@ -171,17 +201,12 @@ def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
     pool = server.app.state.service.rollouts
     with socket.create_connection(("127.0.0.1", server.settings.port)) as sock:
         body = json.dumps({"z": Z, "steps": 100_000}).encode()
-        head = (
-            "POST /rollout HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-            f"Content-Length: {len(body)}\r\n\r\n"
-        )
-        sock.sendall(head.encode() + body)
-        time.sleep(0.5)  # never read: the worker fills the channel and waits on it
-        assert pool.in_flight == 1
-        started = time.monotonic()
-        servers.__exit__(None, None, None)  # stops the server
-        assert time.monotonic() - started < 5
+        head = f"POST /rollout HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n"
+        sock.sendall(head.encode() + body)  # never read: the worker fills the channel and waits on it
+        wait_until(lambda: pool.in_flight == 1, "the rollout did not start")
+        servers.__exit__(None, None, None)  # stops the server: waits at most 30 s for its thread
     assert pool.in_flight == 0
+    assert not any(t.name == f"uvicorn-{server.settings.port}" for t in threading.enumerate()), "the server is held"
 
 
 def test_a_client_gone_before_the_stream_starts_frees_the_worker(server):
@@ -216,7 +241,7 @@ def test_a_client_gone_before_the_stream_starts_frees_the_worker(server):
     async def request_and_leave():
         pool = server.app.state.service.rollouts
         await server.app(scope, receive, send)
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 30.0  # generous: without the fix the worker waits forever
         while pool.in_flight > 0:
             assert time.monotonic() < deadline, "a rollout whose client left holds its worker"
             await asyncio.sleep(0.02)

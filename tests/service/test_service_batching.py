@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import threading
 
 import httpx
@@ -9,32 +10,57 @@ import numpy as np
 import torch
 from service_helpers import f32
 
+BATCH_METRICS = ("bfm_act_batch_requests_count", "bfm_act_batch_requests_sum", "bfm_act_batch_rows_sum")
 
-def test_concurrent_acts_are_batched_and_each_gets_its_own_answer(strict_server, strict_client, bfm):
+
+def batch_metrics(server, client) -> dict[str, float]:
+    """Forward passes, requests and rows the batcher has counted so far."""
+    return {name: server.metric(name, client) for name in BATCH_METRICS}
+
+
+def test_concurrent_acts_are_batched_and_each_gets_its_own_answer(strict_server, strict_client, bfm, monkeypatch):
     callers = 8
     obs = [f32(i + 1, 67, seed=i) for i in range(callers)]  # different row counts: splits must line up
     zs = [bfm.sample_z(1, torch.Generator().manual_seed(i)).numpy()[0] for i in range(callers)]
-    batches_before = strict_server.metric("bfm_act_batch_requests_count", strict_client)
+    batcher = strict_server.app.state.service.batcher
+    queued = threading.Semaphore(0)
+    real_act = batcher.act
+
+    async def counted_act(*args):
+        answer = asyncio.ensure_future(real_act(*args))
+        await asyncio.sleep(0)  # the batcher's act queues the request before its first await
+        queued.release()
+        return await answer
+
+    monkeypatch.setattr(batcher, "act", counted_act)
+    before = batch_metrics(strict_server, strict_client)
+    # Hold the compute thread: whatever the machine's speed, every call queues before the first pass ends, so
+    # the calls share at most two passes (the first batch, already waiting on the thread, and the rest).
+    gate = threading.Event()
+    batcher.executor.submit(gate.wait, 60)
     answers: list[np.ndarray | None] = [None] * callers
-    barrier = threading.Barrier(callers)
 
     def call(i: int) -> None:
-        with httpx.Client(base_url=strict_server.url, headers=strict_client.headers, timeout=30) as c:
-            barrier.wait()
+        with httpx.Client(base_url=strict_server.url, headers=strict_client.headers, timeout=60) as c:
             answer = c.post("/act", json={"obs": obs[i].tolist(), "z": zs[i].tolist()})
             answers[i] = np.asarray(answer.json()["action"], np.float32)
 
     threads = [threading.Thread(target=call, args=(i,)) for i in range(callers)]
     for t in threads:
         t.start()
+    try:
+        for _ in range(callers):
+            assert queued.acquire(timeout=30), "the calls did not reach the batcher"
+    finally:
+        gate.set()
     for t in threads:
         t.join(timeout=30)
     for i in range(callers):
         np.testing.assert_allclose(answers[i], bfm.act(obs[i], zs[i]).numpy(), atol=1e-6)
-    batches = strict_server.metric("bfm_act_batch_requests_count", strict_client) - batches_before
-    requests = strict_server.metric("bfm_act_batch_requests_sum", strict_client)
-    assert batches < callers, f"{callers} concurrent calls took {batches} forward passes"
-    assert requests >= callers
+    after = batch_metrics(strict_server, strict_client)
+    passes, requests, rows = (after[name] - before[name] for name in BATCH_METRICS)
+    assert passes <= 2, f"{callers} queued calls took {passes} forward passes"
+    assert requests == callers and rows == sum(len(o) for o in obs), (requests, rows)
 
 
 def test_batcher_splits_rows_in_process(bfm):

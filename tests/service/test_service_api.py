@@ -85,14 +85,20 @@ def test_reward_by_name_relabels_the_cached_buffer(client, bfm, tiny_checkpoint,
     np.testing.assert_allclose(as_f32(by_name), _buffer_reference(tiny_checkpoint, bfm, {"name": "stand"}), atol=1e-5)
 
 
-def test_reward_subset_is_reproducible(client, bfm, tiny_checkpoint):
-    body = {"reward": "stand", "num_samples": 100, "seed": 3}
-    first, second = (client.post("/infer/reward", json=body).json() for _ in range(2))
-    assert first == second and first["num_samples"] == 100
-    rows = np.sort(np.random.default_rng(3).choice(300, 100, replace=False))
-    np.testing.assert_allclose(
-        as_f32(first["z"]), _buffer_reference(tiny_checkpoint, bfm, {"name": "stand"}, rows), atol=1e-5
-    )
+def test_reward_subset_is_reproducible_by_seed(client, bfm, tiny_checkpoint):
+    # The property, not the sampler: a seed names one subset of the buffer, another seed another one.
+    z = {}
+    for seed in (3, 3, 4):
+        answer = client.post("/infer/reward", json={"reward": "stand", "num_samples": 100, "seed": seed}).json()
+        assert answer["num_samples"] == 100 and answer["source"] == "buffer"
+        z.setdefault(seed, []).append(as_f32(answer["z"]))
+    np.testing.assert_array_equal(z[3][0], z[3][1])
+    whole = _buffer_reference(tiny_checkpoint, bfm, {"name": "stand"})
+    for subset in (z[3][0], z[4][0]):  # both differ from the whole buffer's z, and from each other
+        assert np.abs(subset - whole).max() > 1e-3
+    assert np.abs(z[3][0] - z[4][0]).max() > 1e-3
+    everything = client.post("/infer/reward", json={"reward": "stand", "num_samples": 300, "seed": 4}).json()
+    np.testing.assert_allclose(as_f32(everything["z"]), whole, atol=1e-5)  # no subset: the seed changes nothing
 
 
 def test_goal_from_pose_qpos_and_obs(client, bfm):
@@ -115,9 +121,9 @@ def test_tracking_from_clip_qpos_and_obs(client, bfm):
     answer = client.post("/infer/tracking", json={"clip": name}).json()
     assert answer["steps"] == len(expected) == len(clip) - 1
     np.testing.assert_array_equal(as_f32(answer["z"]), expected)
-    raw = motions.load_clip(name)
+    raw = motions.load_clip(name)  # its qpos alone: the server resamples and differentiates as for the clip
     from_qpos = post_msgpack(client, "/infer/tracking", {"qpos": raw.qpos.astype(np.float32), "fps": raw.fps})
-    assert codec.unpackb(from_qpos.content)["z"].shape == expected.shape
+    np.testing.assert_allclose(codec.unpackb(from_qpos.content)["z"], expected, atol=1e-5)  # qpos sent as float32
     obs = f32(20, OBS, 5)
     np.testing.assert_array_equal(
         as_f32(client.post("/infer/tracking", json={"obs": obs.tolist()}).json()["z"]), bfm.infer_tracking(obs).numpy()
@@ -167,8 +173,10 @@ def test_websocket_stream_json_and_msgpack(server, bfm):
         assert "67" in json.loads(ws.recv())["error"]
         ws.send(b"\xc1not msgpack")
         assert "error" in codec.unpackb(ws.recv())
-        ws.send(json.dumps({"obs": obs[0].tolist()}))
-        assert json.loads(ws.recv())["step"] == 3
+        ws.send(json.dumps({"obs": obs[0].tolist()}))  # the changed z is the one remembered
+        reply = json.loads(ws.recv())
+        assert reply["step"] == 3
+        np.testing.assert_array_equal(as_f32(reply["action"]), bfm.act(obs[0], z[1]).numpy()[0])
 
 
 def test_openapi_and_docs(client):

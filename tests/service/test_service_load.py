@@ -6,14 +6,17 @@ import json
 import os
 import threading
 import time
+from collections.abc import Callable
+from functools import partial
 
 import httpx
 import numpy as np
 from bfm_client import codec
 from websockets.sync.client import connect
 
-DURATION_S = 12.0
 CLIENTS = 16
+# Requests per client, by kind: each takes ~10 s on a loaded 2-core machine (a rollout costs ~5 /act calls).
+ROLLOUTS, REWARDS, ACTS, WS_FRAMES = 50, 350, 180, 200
 OBS = np.zeros((4, 67), np.float32)
 Z = np.ones(16, np.float32)
 
@@ -33,11 +36,11 @@ def thread_names() -> list[str]:
     return sorted(names)
 
 
-def _act_json(c: httpx.Client) -> bool:
+def _act_json(c: httpx.Client, n: int) -> bool:
     return c.post("/act", json={"obs": OBS.tolist(), "z": Z.tolist()}).status_code == 200
 
 
-def _act_msgpack(c: httpx.Client) -> bool:
+def _act_msgpack(c: httpx.Client, n: int) -> bool:
     answer = c.post(
         "/act",
         content=codec.packb({"obs": OBS, "z": Z}),
@@ -46,7 +49,7 @@ def _act_msgpack(c: httpx.Client) -> bool:
     return answer.status_code == 200 and codec.unpackb(answer.content)["action"].shape == (4, 21)
 
 
-def _reward(c: httpx.Client) -> bool:
+def _reward(c: httpx.Client, n: int) -> bool:
     return c.post("/infer/reward", json={"reward": "walk", "num_samples": 200, "seed": 1}).status_code == 200
 
 
@@ -58,63 +61,70 @@ def _rollout(c: httpx.Client, n: int) -> bool:
     return answer.status_code == 200 and json.loads(answer.text.splitlines()[-1])["status"] == "done"
 
 
-def run_load(url: str, duration: float) -> tuple[int, list[str]]:
-    stop = time.monotonic() + duration
-    done, errors, lock = [0], [], threading.Lock()
+def _http_client(url: str, call: Callable[[httpx.Client, int], bool], count: int) -> int:
+    with httpx.Client(base_url=url, timeout=30) as c:
+        for n in range(count):
+            if not call(c, n):
+                raise AssertionError(f"{call.__name__}: request {n} failed")
+    return count
 
-    def http_client(kind: int) -> None:
-        with httpx.Client(base_url=url, timeout=30) as c:
-            n = 0
-            while time.monotonic() < stop:
-                try:
-                    if kind < 2:
-                        ok = _rollout(c, n)  # two rollout clients: the pool has two workers
-                    elif kind == 2:
-                        ok = _reward(c)
-                    else:
-                        ok = (_act_json if kind % 2 else _act_msgpack)(c)
-                except httpx.HTTPError as error:
-                    ok = False
-                    with lock:
-                        errors.append(f"client {kind}: {error!r}")
-                with lock:
-                    done[0] += 1
-                    if not ok:
-                        errors.append(f"client {kind}: request {n} failed")
-                n += 1
 
-    def ws_client() -> None:
-        with connect(url.replace("http", "ws") + "/act/stream") as ws:
-            ws.send(codec.packb({"obs": OBS[0], "z": Z}))
-            while time.monotonic() < stop:
-                reply = codec.unpackb(ws.recv())
-                with lock:
-                    done[0] += 1
-                    if "action" not in reply:
-                        errors.append(f"ws: {reply}")
-                ws.send(codec.packb({"obs": OBS[0]}))
-            ws.recv()
+def _ws_client(url: str, count: int) -> int:
+    with connect(url.replace("http", "ws") + "/act/stream") as ws:
+        for n in range(count):
+            ws.send(codec.packb({"obs": OBS[0], "z": Z} if n == 0 else {"obs": OBS[0]}))  # z is remembered
+            reply = codec.unpackb(ws.recv(timeout=30))
+            if "action" not in reply:
+                raise AssertionError(f"ws frame {n}: {reply}")
+    return count
 
-    threads = [threading.Thread(target=http_client, args=(k,)) for k in range(CLIENTS - 1)]
-    threads.append(threading.Thread(target=ws_client))
+
+def run_load(url: str, scale: float = 1.0) -> tuple[int, int, list[str]]:
+    """16 clients at once, each making its own count of requests: (requests planned, answered, errors)."""
+    jobs = [
+        *[(ROLLOUTS, partial(_http_client, url, _rollout))] * 2,  # two rollout clients: the pool has two workers
+        (REWARDS, partial(_http_client, url, _reward)),
+        *[(ACTS, partial(_http_client, url, act)) for act in (_act_json, _act_msgpack) * 6],
+        (WS_FRAMES, partial(_ws_client, url)),
+    ]
+    assert len(jobs) == CLIENTS
+    counts = [max(1, int(count * scale)) for count, _ in jobs]
+    answered, errors, lock = [0], [], threading.Lock()
+
+    def client(index: int, job: Callable[[int], int], count: int) -> None:
+        try:
+            done = job(count)
+        except Exception as error:  # noqa: BLE001 (any failure, not only httpx's: a dead thread must fail the test)
+            done = 0
+            with lock:
+                errors.append(f"client {index}: {error!r}")
+        with lock:
+            answered[0] += done
+
+    threads = [
+        threading.Thread(target=client, args=(i, job, count))
+        for i, ((_, job), count) in enumerate(zip(jobs, counts, strict=True))
+    ]
     for t in threads:
         t.start()
-    for t in threads:
-        t.join(timeout=duration + 60)
-    return done[0], errors
+    for i, t in enumerate(threads):
+        t.join(timeout=300)
+        if t.is_alive():
+            errors.append(f"client {i} still running after 300 s")
+    return sum(counts), answered[0], errors
 
 
 def test_sixteen_clients_no_errors_no_resource_growth(server):
     # Warm-up: lazily started workers, pools and the recorder's blueprint stream reach their steady size.
-    run_load(server.url, 1.5)
+    run_load(server.url, scale=0.1)
     httpx.post(f"{server.url}/rollout", json={"z": Z.tolist(), "steps": 2, "format": "rrd"}, timeout=30)
     time.sleep(0.5)
     threads_before, fds_before = process_resources()
     names_before = thread_names()
-    requests, errors = run_load(server.url, DURATION_S)
+    made, answered, errors = run_load(server.url)
     assert not errors, errors[:10]
-    assert requests > 200
-    deadline = time.monotonic() + 5
+    assert answered == made, (answered, made)
+    deadline = time.monotonic() + 30
     while process_resources() > (threads_before, fds_before) and time.monotonic() < deadline:
         time.sleep(0.1)  # closed connections and finished handlers settle
     threads_after, fds_after = process_resources()

@@ -24,6 +24,21 @@ def info(server) -> ModelInfo:
         return client.model_info()
 
 
+@pytest.fixture(scope="module")
+def bfm(server):
+    """The served model loaded in-process: the reference for every number the client returns."""
+    import model
+
+    return model.load(server.checkpoint)
+
+
+@pytest.fixture(scope="module")
+def backend(bfm):
+    import sim
+
+    return sim.make_backend(bfm.metadata["backend"])
+
+
 def test_health_and_readiness(client):
     assert client.health() == "ok"
     assert client.ready() is True
@@ -36,41 +51,50 @@ def test_model_info(client, info):
     assert info.inference_buffer_size > 0
 
 
-def test_infer_reward_from_samples_and_from_a_spec(client, info):
+def test_infer_reward_from_samples_and_from_a_spec(client, info, bfm):
     next_obs = RNG.standard_normal((300, info.obs_dim)).astype(np.float32)
     reward = RNG.uniform(size=300).astype(np.float32)
     result = client.infer_reward((next_obs, reward), weighted=True)
     assert isinstance(result, ZResult) and result.z.shape == (info.z_dim,) and result.z.dtype == np.float32
+    np.testing.assert_array_equal(result.z, bfm.infer_reward(next_obs, reward, weighted=True).numpy())
     assert result.method == "weighted" and result.num_samples == 300 and result.source == "samples"
     by_name = client.infer_reward(reward="walk", num_samples=100, seed=1)
     assert by_name.source == "buffer" and by_name.num_samples == 100
     assert np.array_equal(client.infer_reward(reward=R.walk(), num_samples=100, seed=1).z, by_name.z)
 
 
-def test_infer_goal_every_form(client, info):
-    by_pose = client.infer_goal("t_pose")
-    assert by_pose.z.shape == (info.z_dim,)
+def test_infer_goal_every_form_equals_the_model(client, info, bfm, backend):
+    import sim
+
+    by_pose = client.infer_goal("t_pose").z
+    assert by_pose.shape == (info.z_dim,) and by_pose.dtype == np.float32
+    expected = bfm.infer_goal(backend.observation_from_state(*sim.get_pose("t_pose"))).numpy()[0]
+    np.testing.assert_array_equal(by_pose, expected)
     obs = RNG.standard_normal(info.obs_dim).astype(np.float32)
-    assert client.infer_goal(obs=obs).z.shape == (info.z_dim,)
-    assert client.infer_goal(obs=np.stack([obs, obs])).z.shape == (2, info.z_dim)
+    np.testing.assert_array_equal(client.infer_goal(obs=obs).z, bfm.infer_goal(obs).numpy()[0])
+    two = np.stack([obs, -obs])
+    np.testing.assert_array_equal(client.infer_goal(obs=two).z, bfm.infer_goal(two).numpy())
     qpos = np.zeros(28, np.float32)
     qpos[2], qpos[3] = 1.3, 1.0
-    assert client.infer_goal(qpos=qpos).z.shape == (info.z_dim,)
+    at_rest = backend.observations_from_states(qpos[None].astype(np.float64), np.zeros((1, 27)))
+    np.testing.assert_allclose(client.infer_goal(qpos=qpos).z, bfm.infer_goal(at_rest).numpy()[0], atol=1e-5)
 
 
-def test_infer_tracking_clip_and_observations(client, info):
+def test_infer_tracking_clip_and_observations_equal_the_model(client, info, bfm, backend):
+    from sim import motions
+
     clip = client.infer_tracking(info.clips[0])
-    assert clip.z.ndim == 2 and clip.z.shape[0] == clip.steps and clip.control_dt == pytest.approx(info.control_dt)
+    assert clip.z.shape[0] == clip.steps and clip.control_dt == pytest.approx(info.control_dt)
+    motion = motions.load_clip(info.clips[0]).resample(1 / backend.control_dt)
+    expected = bfm.infer_tracking(backend.observations_from_states(motion.qpos, motion.qvel)[1:]).numpy()
+    np.testing.assert_array_equal(clip.z, expected)
     obs = RNG.standard_normal((20, info.obs_dim)).astype(np.float32)
-    assert client.infer_tracking(obs=obs).z.shape == (20, info.z_dim)
+    np.testing.assert_array_equal(client.infer_tracking(obs=obs).z, bfm.infer_tracking(obs).numpy())
 
 
-def test_act_and_value_match_the_model_in_process(client, info, server):
+def test_act_and_value_match_the_model_in_process(client, info, bfm):
     import torch
 
-    import model
-
-    bfm = model.load(server.checkpoint)
     obs = RNG.standard_normal((5, info.obs_dim)).astype(np.float32)
     z = client.infer_goal("t_pose").z
     action = client.act(obs, z)
@@ -79,10 +103,13 @@ def test_act_and_value_match_the_model_in_process(client, info, server):
     np.testing.assert_array_equal(action, expected)  # float32 in and out, exactly, over either wire
     single = client.act(obs[0], z)
     np.testing.assert_array_equal(single, bfm.act(torch.from_numpy(obs[:1]), torch.from_numpy(z[None])).numpy()[0])
-    q = client.value(obs[0], action[0], z, z)
+    q = client.value(obs[0], action[0], z, -z)
     assert isinstance(q, float)
-    q_batch = client.value(obs, action, np.tile(z, (5, 1)), z[None].repeat(5, 0))
-    assert q_batch.shape == (5,) and q_batch.dtype == np.float32 and q_batch[0] == pytest.approx(q, rel=1e-5)
+    assert np.float32(q) == bfm.q_value(obs[:1], action[:1], z[None], -z[None]).numpy()[0]
+    z_policy = np.stack([z, -z, z, -z, z])
+    q_batch = client.value(obs, action, z_policy, z[None].repeat(5, 0))
+    assert q_batch.shape == (5,) and q_batch.dtype == np.float32
+    np.testing.assert_array_equal(q_batch, bfm.q_value(obs, action, z_policy, z[None].repeat(5, 0)).numpy())
 
 
 def test_act_stream_keeps_z_and_equals_act(client, info):

@@ -29,12 +29,22 @@ def test_save_load_round_trip_is_bit_identical(saved):
 
 
 def test_extra_training_keys_are_ignored(saved):
-    _, folder = saved
+    original, folder = saved
     state = load_file(folder / model.checkpoint.WEIGHTS_FILE)
     state["_critic.Fs.0.weight"] = torch.zeros(2, 3)
     state["_target_backward_map.net.0.weight"] = torch.zeros(1)
     save_file(state, folder / model.checkpoint.WEIGHTS_FILE)
-    model.load(folder)
+    a, b = original.networks.state_dict(), model.load(folder).networks.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_an_unexpected_inference_key_is_named(saved):
+    _, folder = saved
+    state = load_file(folder / model.checkpoint.WEIGHTS_FILE)
+    state["_actor.extra_head.weight"] = torch.zeros(2, 3)  # an actor block the config does not describe
+    save_file(state, folder / model.checkpoint.WEIGHTS_FILE)
+    with pytest.raises(model.CheckpointError, match=r"keys the config does not describe, e.g. \['_actor.extra_head"):
+        model.load(folder)
 
 
 def test_missing_key_is_named(saved):

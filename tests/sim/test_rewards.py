@@ -100,7 +100,10 @@ def test_compositions_follow_their_formulas(feats):
 
     np.testing.assert_allclose(get("sum"), 0.3 * a + 0.7 * b)
     np.testing.assert_allclose(get("product"), a**0.3 * b**0.7)
-    np.testing.assert_allclose(get("geometric"), (a**0.3 * b**0.7) ** (1 / 1.0))
+    geometric = [{**term, "weight": 3 * term["weight"]} for term in terms]  # sum 3: neither 1 nor the count of terms
+    np.testing.assert_allclose(
+        sim.parse_reward({"combine": "geometric", "terms": geometric})(feats), (a**0.9 * b**2.1) ** (1 / 3.0)
+    )
     np.testing.assert_allclose(get("min"), np.minimum(0.3 * a, 0.7 * b))
     np.testing.assert_allclose(get("max"), np.maximum(0.3 * a, 0.7 * b))
     unweighted = [{"name": "stand"}, {"name": "raise_arms", "params": {"left": "low", "right": "mid"}}]

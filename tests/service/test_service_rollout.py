@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 import threading
@@ -166,13 +167,20 @@ def test_full_pool_answers_503_with_retry_after(strict_server, strict_client):
     )
 
 
+def send_post(sock: socket.socket, path: str, body: dict, headers: dict[str, str] | None = None) -> None:
+    """A raw HTTP/1.1 POST: the test then decides when the client reads, or leaves."""
+    data = json.dumps(body).encode()
+    head = f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {len(data)}\r\n"
+    head += "".join(f"{name}: {value}\r\n" for name, value in (headers or {}).items())
+    sock.sendall(head.encode() + b"\r\n" + data)
+
+
 def test_disconnect_while_recording_cancels_too(strict_server, strict_client):
     cancelled_before = strict_server.metric("bfm_rollouts_total", strict_client, '{status="cancelled"}')
-    with (
-        httpx.Client(base_url=strict_server.url, headers=strict_client.headers, timeout=0.5) as impatient,
-        pytest.raises(httpx.ReadTimeout),
-    ):
-        impatient.post("/rollout", json={"z": Z, "steps": 5000, "format": "rrd"})
+    with socket.create_connection(("127.0.0.1", strict_server.settings.port)) as sock:
+        send_post(sock, "/rollout", {"z": Z, "steps": 5000, "format": "rrd"}, dict(strict_client.headers))
+        wait_until(lambda: strict_server.metric("bfm_rollouts_in_flight", strict_client) == 1, "it did not start")
+    # The client left long before 5000 steps could end: the server must notice and stop the rollout.
     wait_until(
         lambda: strict_server.metric("bfm_rollouts_in_flight", strict_client) == 0,
         "the recording rollout did not stop after the client left",
@@ -191,8 +199,6 @@ def test_unstable_physics_ends_with_a_summary_not_an_error(client):
 
 
 def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
-    import socket
-
     from service.settings import Settings
     from service.testing import serve_in_thread
 
@@ -200,9 +206,7 @@ def test_shutdown_is_not_held_by_a_client_that_stopped_reading(tiny_checkpoint):
     server = servers.__enter__()
     pool = server.app.state.service.rollouts
     with socket.create_connection(("127.0.0.1", server.settings.port)) as sock:
-        body = json.dumps({"z": Z, "steps": 100_000}).encode()
-        head = f"POST /rollout HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n"
-        sock.sendall(head.encode() + body)  # never read: the worker fills the channel and waits on it
+        send_post(sock, "/rollout", {"z": Z, "steps": 100_000})  # never read: the worker fills the channel, waits
         wait_until(lambda: pool.in_flight == 1, "the rollout did not start")
         servers.__exit__(None, None, None)  # stops the server: waits at most 30 s for its thread
     assert pool.in_flight == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -125,11 +126,16 @@ def _routes(routes) -> Iterator:
 
 
 def app_routes() -> list[tuple[str, str]]:
-    """(method, path) of every route the app serves, "WS" for WebSockets: the docs' own routes included."""
+    """(method, path) of every route the app serves, "WS" for WebSockets, those outside the schema included."""
     app = create_app(Settings(checkpoint=Path("unused")))  # routes only: the lifespan (loading) never runs
-    found = {("WS", r.path) for r in _routes(app.routes) if isinstance(r, WebSocketRoute)}
-    found |= {("GET", r.path) for r in app.routes if isinstance(r, Route) and "GET" in (r.methods or ())}
-    methods = {"get", "put", "post", "delete", "patch", "head", "options"}
+    found = set()
+    for route in _routes(app.routes):
+        path = re.sub(r"\{[^}]*\}", "x", route.path)  # any value: the key is checked before the route runs
+        if isinstance(route, WebSocketRoute):
+            found.add(("WS", path))
+        elif isinstance(route, Route):
+            found |= {(method, path) for method in route.methods - {"HEAD"}}
+    methods = {"get", "put", "post", "delete", "patch", "options"}  # the schema's paths carry any router prefix
     found |= {(m.upper(), path) for path, item in app.openapi()["paths"].items() for m in item if m in methods}
     return sorted(found)
 
@@ -141,7 +147,8 @@ OPEN_PATHS = {"/healthz", "/readyz"}
 def test_the_route_list_finds_every_known_route():
     paths = {path for _, path in ROUTES}
     expected = {"/infer/reward", "/infer/goal", "/infer/tracking", "/act", "/act/stream", "/value", "/rollout"}
-    assert expected | {"/model", "/metrics", "/docs", "/openapi.json"} | OPEN_PATHS <= paths, paths
+    expected |= {"/", "/model", "/metrics", "/docs", "/redoc", "/docs/assets/x", "/openapi.json"}
+    assert expected | OPEN_PATHS <= paths, paths
 
 
 @pytest.mark.parametrize(

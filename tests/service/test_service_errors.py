@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from bfm_client import codec
 from service_helpers import post_msgpack
-from starlette.routing import Route, WebSocketRoute
+from starlette.routing import Mount, Route, WebSocketRoute
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
@@ -135,19 +135,22 @@ def app_routes() -> list[tuple[str, str]]:
             found.add(("WS", path))
         elif isinstance(route, Route):
             found |= {(method, path) for method in route.methods - {"HEAD"}}
+        elif isinstance(route, Mount):
+            found.add(("GET", path.rstrip("/") + "/"))
     methods = {"get", "put", "post", "delete", "patch", "options"}  # the schema's paths carry any router prefix
     found |= {(m.upper(), path) for path, item in app.openapi()["paths"].items() for m in item if m in methods}
     return sorted(found)
 
 
 ROUTES = app_routes()
-OPEN_PATHS = {"/healthz", "/readyz"}
+# Public by design: health, and the playground's page and files (public code, no data; its calls need the key).
+OPEN_PATHS = {"/healthz", "/readyz", "/playground", "/playground/"}
 
 
 def test_the_route_list_finds_every_known_route():
     paths = {path for _, path in ROUTES}
     expected = {"/infer/reward", "/infer/goal", "/infer/tracking", "/act", "/act/stream", "/value", "/rollout"}
-    expected |= {"/", "/model", "/metrics", "/docs", "/redoc", "/docs/assets/x", "/openapi.json"}
+    expected |= {"/", "/model", "/metrics", "/docs", "/redoc", "/docs/assets/x", "/openapi.json", "/playground/"}
     assert expected | OPEN_PATHS <= paths, paths
 
 

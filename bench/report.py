@@ -49,7 +49,8 @@ def all_ratios(results: dict) -> list[dict]:
 def write_all(results: dict, folder: Path) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    plot_latency(results["sections"]["act_throughput"]["figures"]["by_clients"], folder / PLOT)
+    if "act_throughput" in results["sections"]:
+        plot_latency(results["sections"]["act_throughput"]["figures"]["by_clients"], folder / PLOT)
     (folder / "results.md").write_text(markdown(results))
 
 
@@ -94,10 +95,10 @@ def _preamble(results: dict) -> list[str]:
         f"other work shared them), Python {m['python']}, torch {m['torch']}, mujoco {m['mujoco']}, "
         f"numpy {m['numpy']}, {m['platform']}."
     )
+    flags = ", ".join(f"{name} with `{' '.join(server)}`" for name, server in servers.items())
     what = (
         f"Checkpoint `{results['checkpoint']}` (obs {dims['obs']}, action {dims['action']}, z {dims['z']}); "
-        f"servers are `python -m service` on 127.0.0.1, batched with `{' '.join(servers['batched'])}`, "
-        f"unbatched with `{' '.join(servers['unbatched'])}`."
+        f"servers are `python -m service` on 127.0.0.1, {flags}."
     )
     how = (
         "Each ratio is the median over rounds of the ratio of two variants timed in the same round, the variants "
@@ -121,6 +122,8 @@ def markdown(results: dict) -> str:
     lines += ["", f"![p50 /act latency against concurrent clients]({PLOT})", ""]
     for key, section in sections.items():
         lines += [f"## {section['title']}", ""]
+        if "measured" in section:
+            lines += [f"Measured {section['measured']}, load average {section['load_average']:.1f}.", ""]
         figures = section["figures"]
         if key == "act_throughput":
             lines += _throughput_table(figures["by_clients"])

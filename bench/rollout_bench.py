@@ -4,7 +4,6 @@ several served rollouts at once."""
 from __future__ import annotations
 
 import json
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -56,8 +55,8 @@ def rollout_modes(bfm: model.BFM, url: str, steps: int, rounds: int) -> dict:
     body = {"z": z[0].tolist(), "steps": steps, "init": "default", "seed": 0}
 
     def in_process() -> None:
-        plan = RolloutPlan(z=z, steps=steps, init="default", seed=0, mean=True, score=None)
-        _check_summary(simulate(bfm, backend, plan, lambda *frame: True, threading.Event()), steps)
+        plan = RolloutPlan(z=z.numpy(), steps=steps, init="default", seed=0, mean=True, score=None)
+        _check_summary(simulate(bfm, backend, plan, lambda *frame: True, lambda: False).model_dump(), steps)
 
     with httpx.Client(base_url=url, timeout=120) as client:
         _served_jsonl(client, {**body, "steps": 5})  # a worker builds its backend on first use

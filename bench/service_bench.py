@@ -6,7 +6,6 @@ Run through `python -m bench`, which starts the servers; these functions only ne
 from __future__ import annotations
 
 import asyncio
-import re
 import time
 
 import httpx
@@ -16,6 +15,7 @@ from bfm_client import codec
 from websockets.sync.client import connect
 
 import model
+from bench import rawhttp
 from bench.server import Server
 from bench.timing import Rounds, median_call_seconds
 
@@ -57,24 +57,17 @@ def act_latency(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
     }
 
 
-async def _raw_client(port: int, request: bytes, stop: float, latencies: list[float]) -> int:
-    # A minimal keep-alive HTTP/1.1 client (as wrk would be): httpx's own per-request cost (~1 ms) would
-    # otherwise cap the load below what the server can take, and hide what batching changes.
-    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+async def _raw_client(port: int, prepared: bytes, stop: float, latencies: list[float]) -> int:
+    connection = await rawhttp.Connection.open(port)
     done = 0
     try:
         while time.monotonic() < stop:
             sent = time.perf_counter()
-            writer.write(request)
-            head = await reader.readuntil(b"\r\n\r\n")
-            length = int(re.search(rb"content-length:\s*(\d+)", head, re.IGNORECASE).group(1))
-            await reader.readexactly(length)
+            await connection.call(prepared)
             latencies.append(time.perf_counter() - sent)
-            if not head.startswith(b"HTTP/1.1 200"):
-                raise RuntimeError(f"/act answered {head.splitlines()[0]!r}")
             done += 1
     finally:
-        writer.close()
+        connection.close()
     return done
 
 
@@ -82,15 +75,11 @@ def act_load(port: int, obs_dim: int, z_dim: int, clients: int, seconds: float) 
     """Requests per second from `clients` concurrent keep-alive connections (one observation each, msgpack),
     and every request's latency in seconds."""
     body = codec.packb({"obs": np.zeros(obs_dim, np.float32), "z": np.ones(z_dim, np.float32)})
-    head = (
-        f"POST /act HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: {codec.MSGPACK}\r\n"
-        f"Accept: {codec.MSGPACK}\r\nContent-Length: {len(body)}\r\n\r\n"
-    )
-    request, latencies = head.encode() + body, []
+    prepared, latencies = rawhttp.request(port, "/act", body), []
 
     async def main() -> int:
         stop = time.monotonic() + seconds
-        return sum(await asyncio.gather(*(_raw_client(port, request, stop, latencies) for _ in range(clients))))
+        return sum(await asyncio.gather(*(_raw_client(port, prepared, stop, latencies) for _ in range(clients))))
 
     started = time.perf_counter()
     done = asyncio.run(main())

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +15,8 @@ import torch
 
 import model
 from bench.codec_bench import codec_round_trip
+from bench.control_bench import control_beside_bulk
+from bench.floor_bench import wire_floor
 from bench.model_bench import s1_model_figures
 from bench.relabel import named_reward_inference, vectorised_vs_suite
 from bench.rollout_bench import rollout_concurrency, rollout_modes
@@ -25,6 +28,9 @@ from bench.service_bench import act_latency, act_throughput
 class Budget:
     rounds: int = 5  # of the short comparisons (latency, codec, reward inference)
     latency_calls: int = 100
+    floor_calls: int = 500  # round trips per variant per round against the echo floor
+    control_s: float = 10.0  # per phase (alone, beside bulk) per round
+    control_rounds: int = 2
     clients: tuple[int, ...] = (1, 4, 16, 64)
     throughput_s: float = 1.5  # per (server, clients) pair per round
     throughput_rounds: int = 3
@@ -44,6 +50,9 @@ FULL = Budget()
 QUICK = Budget(
     rounds=2,
     latency_calls=10,
+    floor_calls=20,
+    control_s=1.0,
+    control_rounds=1,
     throughput_s=0.25,
     throughput_rounds=1,
     rollout_steps=40,
@@ -59,6 +68,8 @@ QUICK = Budget(
 
 TITLES = {
     "act_latency": "/act latency against in-process act",
+    "wire_floor": "One observation's round trip against the wire's floor (a WebSocket echo)",
+    "control_beside_bulk": "Control-rate /act clients alone and beside bulk reward inference",
     "act_throughput": "/act throughput with concurrent clients, batched and unbatched",
     "rollout_modes": "Rollout steps per second: in-process, served, recorded",
     "rollout_concurrency": "Rollouts at once",
@@ -69,36 +80,61 @@ TITLES = {
 }
 
 
-def run(checkpoint: Path, budget: Budget = FULL) -> dict:
+IN_PROCESS = ("model_s1", "codec", "relabel")
+
+
+def _stamp() -> dict:
+    """When a section was measured and how busy the machine was then (`--only` reruns mix runs in a report)."""
+    return {"measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_average": os.getloadavg()[0]}
+
+
+def run(checkpoint: Path, budget: Budget = FULL, only: set[str] | None = None) -> dict:
+    """Every section (or those in `only`), in-process ones first, before any server runs."""
     started = time.perf_counter()
     bfm = model.load(checkpoint)
     b = budget
+    wanted = set(TITLES) if only is None else only
     sections: dict[str, dict] = {}
     torch.set_num_threads(1)  # as the server serves (Settings.torch_threads): like for like
-    # In-process only first, before any server runs.
-    sections["model_s1"] = s1_model_figures(b.model_calls, b.model_rounds, b.model_backward_states)
-    sections["codec"] = codec_round_trip(bfm.obs_dim, b.codec_calls, b.rounds)
-    sections["relabel"] = vectorised_vs_suite(b.relabel_states, b.relabel_rounds)
+    in_process = {
+        "model_s1": lambda: s1_model_figures(b.model_calls, b.model_rounds, b.model_backward_states),
+        "codec": lambda: codec_round_trip(bfm.obs_dim, b.codec_calls, b.rounds),
+        "relabel": lambda: vectorised_vs_suite(b.relabel_states, b.relabel_rounds),
+    }
+    for key in IN_PROCESS:
+        if key in wanted:
+            sections[key] = in_process[key]() | _stamp()
 
-    batched_flags = ("--rollout-workers", str(max(b.rollouts_at_once)))
-    servers = {"batched": Server(checkpoint, *batched_flags), "unbatched": Server(checkpoint, *UNBATCHED_FLAGS)}
+    served = {
+        "act_latency": lambda url: act_latency(bfm, url, b.latency_calls, b.rounds),
+        "wire_floor": lambda url: wire_floor(bfm, url, b.floor_calls, b.rounds),
+        "control_beside_bulk": lambda url: control_beside_bulk(
+            servers["batched"].port, bfm.obs_dim, bfm.z_dim, b.control_s, b.control_rounds
+        ),
+        "act_throughput": lambda url: act_throughput(
+            servers, bfm.obs_dim, bfm.z_dim, b.clients, b.throughput_s, b.throughput_rounds
+        ),
+        "rollout_modes": lambda url: rollout_modes(bfm, url, b.rollout_steps, b.rollout_rounds),
+        "rollout_concurrency": lambda url: rollout_concurrency(
+            bfm, url, b.rollout_steps, b.rollouts_at_once, b.rollout_rounds
+        ),
+        "reward_inference": lambda url: named_reward_inference(checkpoint, url, b.reward_calls, b.rounds),
+    }
+    servers: dict[str, Server] = {}
+    if wanted & set(served):
+        servers["batched"] = Server(checkpoint, "--rollout-workers", str(max(b.rollouts_at_once)))
+    if "act_throughput" in wanted:
+        servers["unbatched"] = Server(checkpoint, *UNBATCHED_FLAGS)
     try:
         for server in servers.values():
             server.wait_ready()
-        url = servers["batched"].url
-        sections["act_latency"] = act_latency(bfm, url, b.latency_calls, b.rounds)
-        sections["act_throughput"] = act_throughput(
-            servers, bfm.obs_dim, bfm.z_dim, b.clients, b.throughput_s, b.throughput_rounds
-        )
-        sections["rollout_modes"] = rollout_modes(bfm, url, b.rollout_steps, b.rollout_rounds)
-        sections["rollout_concurrency"] = rollout_concurrency(
-            bfm, url, b.rollout_steps, b.rollouts_at_once, b.rollout_rounds
-        )
-        sections["reward_inference"] = named_reward_inference(checkpoint, url, b.reward_calls, b.rounds)
+        for key, measure in served.items():
+            if key in wanted:
+                sections[key] = measure(servers["batched"].url) | _stamp()
     finally:
         for server in servers.values():
             server.close()
-    ordered = {key: {"title": title, **sections[key]} for key, title in TITLES.items()}
+    ordered = {key: {"title": title, **sections[key]} for key, title in TITLES.items() if key in sections}
     return {
         "checkpoint": str(checkpoint),
         "checkpoint_dims": {"obs": bfm.obs_dim, "action": bfm.action_dim, "z": bfm.z_dim},

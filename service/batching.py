@@ -2,11 +2,13 @@
 
 One consumer task per `mean` flag (the stochastic policy draws noise for the whole batch, so the two kinds
 cannot share a pass). A batch closes when its window ends or it holds `max_rows` rows; while it runs on the
-compute thread the next one is already filling, so under load batches grow by themselves.
+act lane the next one is already filling, so under load batches grow by themselves.
 
-The window is only waited for when there is concurrency to gain from: requests already queued, or the
-previous request arrived less than a window ago. A lone client pays no window (even a 1 ms asyncio timeout
-costs it ~2 ms of latency); under concurrent load every batch gets one.
+The window is only waited for when there is concurrency to gain from: a request that arrives while others
+are outstanding (queued or in the running pass), or a batch whose queue already holds more. A lone client
+pays no window, even a closed loop that sends its next observation the moment it has its action (a rule on
+the time since the previous arrival would make such a client wait a window on every step); under
+concurrent load every batch gets one.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ class _Pending:
     obs: np.ndarray  # n x obs_dim
     z: np.ndarray  # 1 x z_dim or n x z_dim
     future: asyncio.Future
-    concurrent: bool = False  # another request arrived less than a window before this one
+    concurrent: bool = False  # others were outstanding when it arrived: worth a window
 
 
 class ActBatcher:
@@ -46,7 +48,7 @@ class ActBatcher:
         self.on_batch = on_batch
         self._queues: dict[bool, asyncio.Queue[_Pending]] = {}
         self._consumers: list[asyncio.Task] = []
-        self._last_arrival = float("-inf")
+        self._outstanding = 0  # requests queued or in a pass, both kinds
 
     def start(self) -> None:
         for mean in (True, False):
@@ -61,13 +63,13 @@ class ActBatcher:
 
     async def act(self, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
         """Actions (n x action_dim) for obs (n x obs_dim) with z (1 or n rows), checked by the caller."""
-        loop = asyncio.get_running_loop()
-        future = loop.create_future()
-        now = loop.time()
-        concurrent = now - self._last_arrival < self.window_s
-        self._last_arrival = now
-        self._queues[mean].put_nowait(_Pending(obs, z, future, concurrent))
-        return await future
+        future = asyncio.get_running_loop().create_future()
+        self._queues[mean].put_nowait(_Pending(obs, z, future, self._outstanding > 0))
+        self._outstanding += 1
+        try:
+            return await future
+        finally:
+            self._outstanding -= 1
 
     async def _collect(self, queue: asyncio.Queue[_Pending]) -> list[_Pending]:
         loop = asyncio.get_running_loop()

@@ -44,7 +44,7 @@ def create_app(settings: Settings | None = None, preloaded: Checkpoint | None = 
     async def lifespan(app: FastAPI):
         checkpoint = preloaded or await asyncio.to_thread(load_checkpoint, settings)
         state = ServiceState(settings, checkpoint, metrics)
-        state.start()
+        await state.start()  # includes loading the rollout worker processes
         app.state.service = state
         app.openapi_schema = None  # the next /openapi.json is this model's
         try:

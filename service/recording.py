@@ -29,6 +29,7 @@ import rerun.blueprint as rrb
 import rerun_bindings
 from rerun.recording_stream import RecordingStream
 
+from service.rollouts import Trajectory
 from sim import bodies
 
 APPLICATION_ID = "bfm_rollout"
@@ -68,17 +69,6 @@ class Framing:
         return cls(
             target, target + distance * VIEW_DIRECTION, np.stack([centre - half_diagonal, centre + half_diagonal])
         )
-
-
-@dataclass
-class Trajectory:
-    """What a rollout recorded, row t = after step t: qpos (T, nq), action (T, a), reward (T,) or None."""
-
-    qpos: np.ndarray
-    action: np.ndarray
-    reward: np.ndarray | None
-    task: dict
-    summary: dict
 
 
 def _xyzw(wxyz: np.ndarray) -> np.ndarray:

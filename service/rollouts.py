@@ -1,18 +1,13 @@
-"""Server-side rollouts: a bounded pool of simulator threads, frames handed to the event loop, cancellation.
+"""One rollout, wherever it runs: its plan (plain data), the simulation loop, and the sinks of its frames.
 
-Each worker thread owns its own backend (a MuJoCo MjData is not thread-safe), created on its first rollout.
-The pool never queues: when every worker is busy a new rollout is refused at once (503 + Retry-After), so
-a request can never wait behind an unbounded backlog. A rollout stops at the next step once its `cancelled`
-event is set, which the router does when the client goes away.
+`simulate` is the loop a rollout worker process runs (service/rollout_worker.py) and the bench runs
+in-process; a plan crosses from the server to a worker as a msgpack message (`to_message`/`from_message`).
 """
 
 from __future__ import annotations
 
-import asyncio
-import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,83 +17,85 @@ import torch
 import sim
 from model import BFM
 from service.deps import to_numpy
-from service.errors import ServiceError
-from service.metrics import Metrics
-from service.recording import Trajectory
+from service.schemas import RolloutSummary
+from sim.bodies import BodyPoses
+
+FrameSink = Callable[[int, np.ndarray, np.ndarray, float | None], bool]  # (step, qpos, action, reward) -> go on
+GROUP_FRAMES = 8  # frames written to the stream together: fewer writes, still live to a viewer
+GROUP_S = 0.05  # ...or whatever is ready after this long
 
 
 @dataclass
 class RolloutPlan:
-    """A rollout with its task already turned into z: everything the worker needs, checked."""
+    """A rollout with its task already turned into z: everything a worker needs, checked."""
 
-    z: torch.Tensor  # 1 x z_dim for every step, or steps x z_dim
+    z: np.ndarray  # float32, 1 x z_dim for every step, or steps x z_dim
     steps: int
     init: Any  # one of the backend's init names, or (qpos, qvel)
     seed: int | None
     mean: bool
-    score: sim.Reward | None  # reported per frame where present
+    score: dict | None  # the reward spec reported per frame, if any
     task: dict = field(default_factory=dict)  # what was asked, for the recording's task document
+    bodies: bool = False  # streamed frames also carry every body's world pose
+
+    def to_message(self) -> dict:
+        init = self.init if isinstance(self.init, str) else {"qpos": self.init[0], "qvel": self.init[1]}
+        return {
+            "z": self.z,
+            "steps": self.steps,
+            "init": init,
+            "seed": self.seed,
+            "mean": self.mean,
+            "score": self.score,
+            "task": self.task,
+            "bodies": self.bodies,
+        }
+
+    @classmethod
+    def from_message(cls, message: dict) -> RolloutPlan:
+        init = message["init"]
+        return cls(
+            z=message["z"],
+            steps=message["steps"],
+            init=init if isinstance(init, str) else (np.array(init["qpos"]), np.array(init["qvel"])),
+            seed=message["seed"],
+            mean=message["mean"],
+            score=message["score"],
+            task=message["task"],
+            bodies=message["bodies"],
+        )
 
 
-class PoolFull(ServiceError):
-    def __init__(self, retry_after_s: int) -> None:
-        super().__init__(503, "all rollout workers are busy; retry later", headers={"Retry-After": str(retry_after_s)})
+def summary_message(summary: RolloutSummary) -> dict:
+    """The summary as the stream's last item: `return` by its wire name, `detail` only where there is one."""
+    return summary.model_dump(by_alias=True, exclude={"detail"} if summary.detail is None else set())
 
 
-class FrameChannel:
-    """Frames from a worker thread to the event loop, bounded: a slow reader slows the rollout, never memory."""
-
-    def __init__(self, loop: asyncio.AbstractEventLoop, capacity: int = 256) -> None:
-        self._loop = loop
-        self._queue: asyncio.Queue[Any] = asyncio.Queue()
-        self._slots = threading.Semaphore(capacity)
-        self.cancelled = threading.Event()
-
-    def put(self, item: Any) -> bool:
-        """From the worker: hand over `item`; False once the reader is gone (stop the rollout)."""
-        while not self._slots.acquire(timeout=0.1):
-            if self.cancelled.is_set():
-                return False
-        if self.cancelled.is_set():
-            return False
-        self._loop.call_soon_threadsafe(self._queue.put_nowait, item)
-        return True
-
-    def close(self, item: Any) -> None:
-        """From the worker: the last item, delivered whatever the capacity."""
-        self._loop.call_soon_threadsafe(self._queue.put_nowait, item)
-
-    async def get_many(self) -> list[Any]:
-        """Everything available, waiting for the first item (a client gone cancels the wait)."""
-        items = [await self._queue.get()]
-        while not self._queue.empty():
-            items.append(self._queue.get_nowait())
-        for _ in items:
-            self._slots.release()
-        return items
+def ended_summary(status: str, detail: str | None = None) -> RolloutSummary:
+    """The summary of a rollout that ended before its first step (an error, or the server closing)."""
+    return RolloutSummary(steps=0, wall_time_s=0.0, steps_per_s=0.0, status=status, detail=detail)
 
 
-FrameSink = Callable[[int, np.ndarray, np.ndarray, float | None], bool]  # (step, qpos, action, reward) -> go on
-
-
-def simulate(model: BFM, backend: Any, plan: RolloutPlan, sink: FrameSink, cancelled: threading.Event) -> dict:
-    """Run `plan` on `backend`, handing each step to `sink`; returns the summary."""
+def simulate(
+    model: BFM, backend: Any, plan: RolloutPlan, sink: FrameSink, cancelled: Callable[[], bool]
+) -> RolloutSummary:
+    """Run `plan` on `backend`, handing each step to `sink`; stops at the first step where `cancelled()`."""
     started = time.perf_counter()
+    score = None if plan.score is None else sim.parse_reward(plan.score)  # checked by the planner already
+    z = torch.tensor(plan.z, dtype=torch.float32, device=model.device)  # one copy (msgpack arrays are read-only)
     generator = None if plan.mean else torch.Generator(device=model.device).manual_seed(plan.seed or 0)
     status, detail, total, steps = "done", None, 0.0, 0
     try:
         obs = backend.reset(seed=plan.seed, init=plan.init)
-        per_step = plan.z.shape[0] > 1
+        per_step = z.shape[0] > 1
         for t in range(plan.steps):
-            if cancelled.is_set():
+            if cancelled():
                 status = "cancelled"
                 break
-            action = to_numpy(
-                model.act(obs, plan.z[t : t + 1] if per_step else plan.z, mean=plan.mean, generator=generator)[0]
-            )
+            action = to_numpy(model.act(obs, z[t : t + 1] if per_step else z, mean=plan.mean, generator=generator)[0])
             obs = backend.step(action)
             steps += 1
-            reward = None if plan.score is None else float(plan.score(backend.reward_states())[0])
+            reward = None if score is None else float(score(backend.features())[0])
             total += reward or 0.0
             if not sink(t, backend.get_state()[0], action, reward):
                 status = "cancelled"
@@ -108,72 +105,67 @@ def simulate(model: BFM, backend: Any, plan: RolloutPlan, sink: FrameSink, cance
     except ValueError as error:  # e.g. an initial state the backend refuses
         status, detail = "error", str(error)
     wall = time.perf_counter() - started
-    summary = {
-        "type": "summary",
-        "steps": steps,
-        "return": total if plan.score is not None else None,
-        "wall_time_s": wall,
-        "steps_per_s": steps / wall if wall > 0 else 0.0,
-        "status": status,
-    }
-    return summary if detail is None else {**summary, "detail": detail}
+    return RolloutSummary(
+        steps=steps,
+        total_reward=total if score is not None else None,
+        wall_time_s=wall,
+        steps_per_s=steps / wall if wall > 0 else 0.0,
+        status=status,
+        detail=detail,
+    )
 
 
-class RolloutPool:
-    def __init__(self, size: int, backend_spec: dict, metrics: Metrics, retry_after_s: int = 1) -> None:
-        self.size = size
-        self.backend_spec = backend_spec
-        self.metrics = metrics
-        self.retry_after_s = retry_after_s
-        self._executor = ThreadPoolExecutor(max_workers=size, thread_name_prefix="bfm-rollout")
-        self._local = threading.local()
-        self._lock = threading.Lock()
-        self._in_flight = 0
-        self._active: set[threading.Event] = set()  # cancel events of running rollouts, for close()
+class FrameWriter:
+    """A FrameSink that encodes each frame and hands them to `write` in small groups (one write per group);
+    with `poses`, each frame also carries every body's world pose (body_pos, body_quat)."""
 
-    @property
-    def in_flight(self) -> int:
-        return self._in_flight
+    def __init__(
+        self,
+        encode: Callable[[Any], bytes],
+        control_dt: float,
+        write: Callable[[bytes], None],
+        poses: BodyPoses | None = None,
+    ) -> None:
+        self.encode = encode
+        self.control_dt = control_dt
+        self.write = write
+        self.poses = poses
+        self._pending: list[bytes] = []
+        self._since = 0.0
 
-    def _backend(self) -> Any:
-        if getattr(self._local, "backend", None) is None:
-            self._local.backend = sim.make_backend(self.backend_spec)
-        return self._local.backend
+    def __call__(self, step: int, qpos: np.ndarray, action: np.ndarray, reward: float | None) -> bool:
+        frame = {"type": "frame", "step": step, "time": (step + 1) * self.control_dt, "qpos": qpos, "action": action}
+        if reward is not None:
+            frame["reward"] = reward
+        if self.poses is not None:
+            frame["body_pos"], frame["body_quat"] = self.poses(qpos)
+        if not self._pending:
+            self._since = time.perf_counter()
+        self._pending.append(self.encode(frame))
+        if len(self._pending) >= GROUP_FRAMES or time.perf_counter() - self._since > GROUP_S:
+            self.flush()
+        return True
 
-    def submit(self, job: Callable[[Any], Any], cancelled: threading.Event) -> Future:
-        """Run `job(backend)` on a free worker, or raise PoolFull at once; `cancelled` is the job's stop flag."""
-        with self._lock:
-            if self._in_flight >= self.size:
-                raise PoolFull(self.retry_after_s)
-            self._in_flight += 1
-            self._active.add(cancelled)
-        self.metrics.rollouts_in_flight.inc()
-        try:
-            return self._executor.submit(self._run, job, cancelled)
-        except RuntimeError:  # shutting down
-            self._release(cancelled)
-            raise ServiceError(
-                503, "the server is shutting down", headers={"Retry-After": str(self.retry_after_s)}
-            ) from None
+    def flush(self) -> None:
+        if self._pending:
+            self.write(b"".join(self._pending))
+            self._pending.clear()
 
-    def _run(self, job: Callable[[Any], Any], cancelled: threading.Event) -> Any:
-        try:
-            return job(self._backend())
-        finally:
-            self._release(cancelled)
+    def finish(self, summary: RolloutSummary) -> None:
+        """The frames still pending and the summary, in one last write."""
+        self._pending.append(self.encode(summary_message(summary)))
+        self.flush()
 
-    def _release(self, cancelled: threading.Event) -> None:
-        with self._lock:
-            self._in_flight -= 1
-            self._active.discard(cancelled)
-        self.metrics.rollouts_in_flight.dec()
 
-    def close(self) -> None:
-        """Stop every running rollout (a worker may be waiting on a reader that will never read) and join."""
-        with self._lock:
-            for cancelled in self._active:
-                cancelled.set()
-        self._executor.shutdown(wait=True, cancel_futures=True)
+@dataclass
+class Trajectory:
+    """What a rollout recorded, row t = after step t: qpos (T, nq), action (T, a), reward (T,) or None."""
+
+    qpos: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray | None
+    task: dict
+    summary: dict
 
 
 class TrajectoryRecorder:

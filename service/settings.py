@@ -37,12 +37,14 @@ class Settings(BaseSettings):
         ge=1,
         le=256,
         description="torch intra-op threads while serving; small batches run fastest on one, "
-        "and the compute thread and rollout workers already run in parallel",
+        "and the act lane, the bulk lane and each rollout worker process already run in parallel",
     )
     host: str = Field("127.0.0.1", description="bind address; loopback unless you mean to expose the server")
     port: int = Field(8000, ge=0, le=65535)
     workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes (each loads its own model)")
-    rollout_workers: int = Field(2, ge=1, le=64, description="rollouts simulated at once; more get 503")
+    rollout_workers: int = Field(
+        2, ge=1, le=64, description="rollout worker processes, each with its own model: rollouts at once; more get 503"
+    )
     max_steps: int = Field(2000, ge=1, le=100_000, description="most control steps of one rollout")
     max_batch: int = Field(1024, ge=1, le=65_536, description="most rows of one /act or /value request")
     max_samples: int = Field(100_000, ge=1, le=1_000_000, description="most reward samples of one request")

@@ -29,8 +29,7 @@ from relabel import RelabelBuffer
 from service.batching import ActBatcher
 from service.errors import ServiceError, bad_input
 from service.metrics import Metrics
-from service.recording import Recorder
-from service.rollouts import RolloutPool
+from service.rollout_pool import RolloutPool, WorkerCommand, WorkerStartError
 from service.settings import Settings
 from service.zcache import ZCache
 
@@ -49,13 +48,23 @@ class Checkpoint:
 
     path: Path
     model: bfm.BFM
-    backend: sim.Backend  # for pure conversions (qpos -> obs) on the compute thread; rollouts make their own
+    backend: sim.Backend  # for pure conversions (qpos -> obs) on the bulk lane; rollout workers make their own
     buffer: RelabelBuffer | None
     sha256: str
 
 
 class ServiceState:
-    """The runtime of one app: the checkpoint's resources, the threads that use them, and the metrics."""
+    """The runtime of one app: the checkpoint's resources, the lanes that compute with them, and the metrics.
+
+    Lanes, so that a long job never delays control: `act_lane` runs only the /act and WebSocket batches
+    (a forward pass of ~0.1 ms per batch), `bulk_lane` everything else (reward relabelling on the buffer,
+    goals, tracking, /value, rollout planning), and rollouts run in worker processes (service/rollout_pool.py).
+    One thread each: the backend's scratch MjData is not thread-safe (only the bulk lane touches it), and
+    with torch at one intra-op thread per lane (`Settings.torch_threads`) the two lanes fill two cores
+    without oversubscribing them; torch and numpy release the GIL in the heavy part of each call. (A shorter
+    interpreter switch interval, 0.5 ms instead of 5, made /act beside bulk work worse, not better, in an
+    A/B of two servers: it is left at Python's default.)
+    """
 
     settings: Settings
     model: bfm.BFM
@@ -64,11 +73,11 @@ class ServiceState:
     checkpoint_name: str
     checkpoint_sha256: str
     metrics: Metrics
-    compute: ThreadPoolExecutor  # inference and request-side sim conversions
+    act_lane: ThreadPoolExecutor  # the /act and WebSocket forward passes, nothing else
+    bulk_lane: ThreadPoolExecutor  # inference, /value, request-side sim conversions, rollout planning
     z_cache: ZCache  # z of rewards relabelled on the buffer
-    batcher: ActBatcher  # /act and the WebSocket stream
-    recorder: Recorder  # .rrd files
-    rollouts: RolloutPool
+    batcher: ActBatcher  # /act and the WebSocket stream, on the act lane
+    rollouts: RolloutPool  # worker processes, each with its own model, simulator and recorder
 
     def __init__(self, settings: Settings, checkpoint: Checkpoint, metrics: Metrics) -> None:
         self.settings = settings
@@ -78,36 +87,41 @@ class ServiceState:
         self.checkpoint_name = checkpoint.path.resolve().name
         self.checkpoint_sha256 = checkpoint.sha256
         self.metrics = metrics
-        # One thread: the backend's scratch MjData is not thread-safe, and on a few cores a second inference
-        # thread would only fight the first for them.
-        self.compute = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-compute")
+        self.act_lane = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-act")
+        self.bulk_lane = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-bulk")
         self.z_cache = ZCache(settings.z_cache_size, metrics.record_z_lookup)
         self.batcher = ActBatcher(
             self.model,
-            self.compute,
+            self.act_lane,
             settings.act_batch_window_ms / 1e3,
             settings.act_max_batch_rows,
             metrics.record_batch,
         )
-        self.recorder = Recorder(self.backend.model, self.backend.control_dt)
-        self.rollouts = RolloutPool(settings.rollout_workers, self.backend.spec(), metrics, settings.retry_after_s)
+        command = WorkerCommand(
+            str(checkpoint.path.resolve()), settings.device, self.backend.spec(), settings.torch_threads
+        )
+        self.rollouts = RolloutPool(settings.rollout_workers, command, metrics, settings.retry_after_s)
 
-    def start(self) -> None:
-        """Start the batcher's consumers (on the running event loop)."""
+    async def start(self) -> None:
+        """Start the rollout workers (waiting until they have loaded), then the batcher's consumers."""
+        try:
+            await self.rollouts.start()
+        except WorkerStartError as error:
+            raise StartupError(str(error)) from None
         self.batcher.start()
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
-        """`fn(*args)` on the compute thread; the model's ValueErrors (bad input it caught) become 422s."""
+        """`fn(*args)` on the bulk lane; the model's ValueErrors (bad input it caught) become 422s."""
         try:
-            return await asyncio.get_running_loop().run_in_executor(self.compute, fn, *args)
+            return await asyncio.get_running_loop().run_in_executor(self.bulk_lane, fn, *args)
         except ValueError as error:
             raise bad_input(str(error)) from None
 
     async def close(self) -> None:
         await self.batcher.stop()
-        self.rollouts.close()
-        self.recorder.close()
-        self.compute.shutdown(wait=True, cancel_futures=True)
+        await self.rollouts.close()
+        for lane in (self.act_lane, self.bulk_lane):
+            lane.shutdown(wait=True, cancel_futures=True)
 
 
 async def get_state(connection: HTTPConnection) -> ServiceState:

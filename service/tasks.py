@@ -1,15 +1,16 @@
-"""Task descriptions to z: reward (samples or a spec on the cached buffer), goal, tracking.
+"""Task descriptions to z: reward (samples or a spec on the cached buffer), goal, tracking, and rollout plans.
 
-Plain functions over the loaded state, run on its compute thread; /infer/* answers them and /rollout uses
-them to turn its task into z. Dimension checks happen here, against the model and backend. z of a reward
-relabelled on the buffer is cached (`ServiceState.z_cache`): the buffer is frozen, so the same spec and
-inference arguments always give the same z.
+Plain functions over the loaded state, run on its bulk lane; /infer/* answers them and /rollout plans its
+rollout with `plan_rollout` (the task as z, every limit checked) before a worker process simulates it.
+Dimension checks happen here, against the model and backend. z of a reward relabelled on the buffer is cached
+(`ServiceState.z_cache`): the buffer is frozen, so the same spec and inference arguments always give the same z.
 """
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -17,8 +18,11 @@ import sim
 from service import library
 from service.deps import check_rows, check_width, to_numpy
 from service.errors import bad_input
-from service.schemas import GoalRequest, RewardInference, RewardSamples, TrackingRequest
+from service.rollouts import RolloutPlan
+from service.schemas import GoalRequest, RewardInference, RewardSamples, RolloutRequest, TrackingRequest
 from service.state import ServiceState
+
+DEFAULT_STEPS = 200  # of a rollout whose task does not fix its length
 
 
 @dataclass(frozen=True)
@@ -88,7 +92,7 @@ def cached_reward(state: ServiceState, task: BufferTask) -> InferredZ | None:
 
 
 def reward_on_buffer(state: ServiceState, task: BufferTask) -> InferredZ:
-    """z of `task`: from the cache, or relabelled (on the compute thread) and cached."""
+    """z of `task`: from the cache, or relabelled (on the bulk lane) and cached."""
     buffer, how = state.buffer, task.how
 
     def infer() -> InferredZ:
@@ -152,3 +156,60 @@ def tracking_observations(
 def tracking(state: ServiceState, request: TrackingRequest) -> InferredZ:
     obs, _ = tracking_observations(state, request)
     return InferredZ(to_numpy(state.model.infer_tracking(obs)), "tracking")
+
+
+def _initial_state(state: ServiceState, body: RolloutRequest, clip: library.motions.Clip | None) -> Any:
+    init, backend = body.init, state.backend
+    if isinstance(init, str):
+        library.init(init, backend)  # refused here, before any stream starts
+        if init == "default" and clip is not None:
+            return (clip.qpos[0], clip.qvel[0])  # tracking starts on the motion's first frame
+        return init
+    if init.pose is not None:
+        return library.pose(init.pose, backend)
+    qpos = check_width(init.qpos, backend.nq, "init.qpos").astype(np.float64)
+    qvel = np.zeros(backend.nv) if init.qvel is None else check_width(init.qvel, backend.nv, "init.qvel")
+    return (qpos, qvel.astype(np.float64))
+
+
+def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
+    """The rollout `body` asks for: its task as z (one row, or one per step), its length, start and score."""
+    model, clip, default_steps = state.model, None, DEFAULT_STEPS
+    if body.z is not None:
+        z = np.atleast_2d(check_width(body.z, model.z_dim, "z"))
+        task: dict[str, Any] = {"z": "given", "rows": len(z)}
+        if len(z) > 1:
+            default_steps = len(z)
+    elif body.reward is not None:
+        inferred = reward_from_spec(state, body.reward, RewardInference(weighted=body.weighted, method=body.method))
+        z, task = (
+            inferred.z[None],
+            {"reward": body.reward, "method": inferred.method, "num_samples": inferred.num_samples},
+        )
+    elif body.goal is not None:
+        z = np.atleast_2d(goal(state, body.goal).z)
+        task = {"goal": body.goal.model_dump(exclude_none=True)} if body.goal.pose else {"goal": "given"}
+    else:
+        obs, clip = tracking_observations(state, body.tracking)
+        z = to_numpy(model.infer_tracking(obs))
+        default_steps = len(z)
+        task = {"tracking": body.tracking.clip or "given", "frames": len(z)}
+    steps = body.steps or default_steps
+    if steps > state.settings.max_steps:
+        raise bad_input(f"steps: at most {state.settings.max_steps} per rollout, got {steps}")
+    if len(z) > 1 and steps > len(z):
+        raise bad_input(f"steps: {steps} asked but only {len(z)} per-step z rows")
+    if body.score is not None:
+        library.reward(body.score, state.backend)  # refused here, as a 422, not in the worker
+        task["score"] = body.score
+    task |= {"steps": steps, "seed": body.seed, "init": body.init if isinstance(body.init, str) else "given"}
+    return RolloutPlan(
+        z=np.ascontiguousarray(z[:steps], dtype=np.float32),
+        steps=steps,
+        init=_initial_state(state, body, clip),
+        seed=body.seed,
+        mean=body.mean,
+        score=body.score if body.score is not None else body.reward,
+        task=task | {"mean": body.mean},
+        bodies=body.bodies,
+    )

@@ -38,8 +38,9 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def serve_in_thread(settings: Settings, start_timeout_s: float = 60.0) -> Iterator[RunningServer]:
-    """Serve `settings` (host forced to 127.0.0.1; port 0 picks a free one) until the block exits."""
+def serve_in_thread(settings: Settings, start_timeout_s: float = 120.0) -> Iterator[RunningServer]:
+    """Serve `settings` (host forced to 127.0.0.1; port 0 picks a free one) until the block exits; the start
+    includes loading the rollout worker processes."""
     settings = settings.model_copy(update={"host": "127.0.0.1", "port": settings.port or free_port()})
     app = create_app(settings)
     config = uvicorn.Config(

@@ -7,10 +7,11 @@ with the shared codec and hands FastAPI the decoded object, so every endpoint ke
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Coroutine
 from typing import Any
 
+import numpy as np
+import orjson
 from bfm_client import codec
 from fastapi import Request, Response
 from fastapi.routing import APIRoute
@@ -53,10 +54,29 @@ class WireRoute(APIRoute):
         return wire_handler
 
 
+def _json_default(obj: Any) -> Any:
+    # orjson writes C-contiguous float arrays itself; anything else numpy (a strided view, a scalar) lands here.
+    if isinstance(obj, (np.ndarray, np.generic)):
+        return codec.to_jsonable(obj)
+    raise TypeError(f"cannot encode an object of type {type(obj).__name__}")
+
+
+_JSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+
+
 def encode(payload: Any, msgpack: bool) -> bytes:
+    """The one encoder of answers and stream items: msgpack via the shared codec, or JSON via orjson (numpy
+    arrays written straight from their buffers, ~10x json.dumps of lists)."""
     if msgpack:
         return codec.packb(payload)
-    return json.dumps(codec.to_jsonable(payload), allow_nan=False, separators=(",", ":")).encode()
+    return orjson.dumps(payload, default=_json_default, option=_JSON_OPTIONS)
+
+
+def encode_line(payload: Any, msgpack: bool) -> bytes:
+    """One item of a stream: a msgpack message, or a JSON Lines line."""
+    if msgpack:
+        return codec.packb(payload)
+    return orjson.dumps(payload, default=_json_default, option=_JSON_OPTIONS | orjson.OPT_APPEND_NEWLINE)
 
 
 def respond(request: Request, payload: dict[str, Any], status: int = 200) -> Response:

@@ -60,15 +60,55 @@ async def value(request: Request, body: ValueRequest, state: State):
     return respond(request, {"q": await state.run(_q_values, state, body)})
 
 
+class _StreamState:
+    """What a stream remembers between frames: z (checked once, kept as a writable copy), mean, the step."""
+
+    def __init__(self, obs_dim: int) -> None:
+        self.obs_dim = obs_dim
+        self.z: np.ndarray | None = None
+        self.mean = True
+        self.step = 0
+
+    def fast_obs(self, payload: object) -> np.ndarray | None:
+        """The observation of a frame that carries only one float32 observation (the common msgpack frame
+        once z is set), as a 1-row batch with no further copy or validation; None: take the checked path."""
+        if self.z is None or self.z.ndim != 1 or type(payload) is not dict or len(payload) != 1:
+            return None
+        obs = payload.get("obs")
+        if type(obs) is not np.ndarray or obs.dtype != np.float32 or obs.shape != (self.obs_dim,):
+            return None
+        return obs[None] if np.isfinite(obs).all() else None  # non-finite: the checked path names the error
+
+
+async def _stream_reply(state: ServiceState, stream: _StreamState, payload: object) -> dict:
+    obs = stream.fast_obs(payload)
+    if obs is not None:
+        action = (await state.batcher.act(obs, stream.z[None], stream.mean))[0]
+    else:
+        frame = StreamFrame.model_validate(payload)
+        if frame.z is not None:
+            stream.z = np.array(check_width(frame.z, state.model.z_dim, "z"))
+        if frame.mean is not None:
+            stream.mean = frame.mean
+        if stream.z is None:
+            raise bad_input("z: send z (in this frame or an earlier one) before acting")
+        action = await _act(state, frame.obs, stream.z, stream.mean)
+    reply = {"action": action, "step": stream.step}
+    stream.step += 1
+    state.metrics.ws_frames.inc()
+    return reply
+
+
 @router.websocket("/act/stream")
 async def act_stream(websocket: WebSocket, state: State) -> None:
     """Closed loop: each message {"obs": [...], "z"?: [...], "mean"?: bool} is answered {"action": [...], "step": k}.
 
     Text frames carry JSON and are answered in JSON; binary frames carry msgpack and are answered in msgpack.
     z and mean persist from frame to frame. A bad frame is answered {"error": ...} and the stream goes on.
+    A msgpack frame of one float32 observation, once z is known, skips validation (`_StreamState.fast_obs`).
     """
     await websocket.accept()
-    z, mean, step = None, True, 0
+    stream = _StreamState(state.model.obs_dim)
     try:
         while True:
             message = await websocket.receive()
@@ -77,16 +117,7 @@ async def act_stream(websocket: WebSocket, state: State) -> None:
             binary = message.get("bytes") is not None
             try:
                 payload = codec.unpackb(message["bytes"]) if binary else json.loads(message.get("text") or "")
-                frame = StreamFrame.model_validate(payload)
-                if frame.z is not None:
-                    z = check_width(frame.z, state.model.z_dim, "z")
-                if frame.mean is not None:
-                    mean = frame.mean
-                if z is None:
-                    raise bad_input("z: send z (in this frame or an earlier one) before acting")
-                reply = {"action": await _act(state, frame.obs, z, mean), "step": step}
-                step += 1
-                state.metrics.ws_frames.inc()
+                reply = await _stream_reply(state, stream, payload)
             except ValidationError as error:
                 reply = {"error": "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in error.errors())}
             except ServiceError as error:

@@ -28,7 +28,7 @@ async def infer_reward(request: Request, body: InferRewardRequest, state: State)
         inferred = await state.run(tasks.reward_from_samples, state, body.samples, body)
     else:
         task = tasks.buffer_task(state, body.reward, body)
-        # A hit is answered here, on the event loop: no hop to the compute thread, no wait behind its queue.
+        # A hit is answered here, on the event loop: no hop to the bulk lane, no wait behind its queue.
         inferred = tasks.cached_reward(state, task) or await state.run(tasks.reward_on_buffer, state, task)
     return _answer(request, inferred)
 

@@ -179,6 +179,31 @@ def test_websocket_stream_json_and_msgpack(server, bfm):
         np.testing.assert_array_equal(as_f32(reply["action"]), bfm.act(obs[0], z[1]).numpy()[0])
 
 
+def test_websocket_fast_path_frames_answer_as_the_checked_path(server, bfm):
+    # Once z is set, a msgpack frame of one float32 observation skips validation: it must answer the same,
+    # and anything else that looks like it (NaN, another dtype or width, a batch) must still be checked.
+    obs, z = f32(2, OBS, 11), bfm.sample_z(1, torch.Generator().manual_seed(6)).numpy()[0]
+    with connect(server.url.replace("http", "ws") + "/act/stream") as ws:
+        ws.send(codec.packb({"obs": obs[0], "z": z}))
+        checked = codec.unpackb(ws.recv())["action"]
+        ws.send(codec.packb({"obs": obs[0]}))
+        fast = codec.unpackb(ws.recv())["action"]
+        np.testing.assert_array_equal(fast, checked)
+        np.testing.assert_array_equal(fast, bfm.act(obs[0], z).numpy()[0])
+        ws.send(codec.packb({"obs": obs[1].astype(np.float64)}))  # not float32: the checked path converts it
+        np.testing.assert_array_equal(codec.unpackb(ws.recv())["action"], bfm.act(obs[1], z).numpy()[0])
+        ws.send(codec.packb({"obs": obs}))  # a batch of two
+        assert codec.unpackb(ws.recv())["action"].shape == (2, 21)
+        bad = obs[0].copy()
+        bad[3] = np.nan
+        ws.send(codec.packb({"obs": bad}))
+        assert "NaN" in codec.unpackb(ws.recv())["error"]
+        ws.send(codec.packb({"obs": obs[0][:10]}))
+        assert "67" in codec.unpackb(ws.recv())["error"]
+        ws.send(codec.packb({"obs": obs[0]}))
+        assert codec.unpackb(ws.recv())["step"] == 4  # four answered before, errors take no step
+
+
 def test_openapi_and_docs(client):
     schema = client.get("/openapi.json").json()
     for path in (

@@ -90,3 +90,29 @@ def test_batcher_splits_rows_in_process(bfm):
 
     asyncio.run(main())
     assert seen == [(4, 10)]
+
+
+def test_a_lone_closed_loop_client_never_waits_a_window(bfm):
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    from service.batching import ActBatcher
+
+    seen: list[tuple[int, int]] = []
+
+    async def main() -> None:
+        # A window far longer than the wait below: a request that waited for it would time out.
+        batcher = ActBatcher(
+            bfm, ThreadPoolExecutor(1), window_s=60.0, max_rows=1000, on_batch=lambda *b: seen.append(b)
+        )
+        batcher.start()
+        try:
+            obs, z = f32(1, 67, 0), bfm.sample_z(1, torch.Generator().manual_seed(0)).numpy()
+            for _ in range(5):  # each observation sent the moment the previous action is back
+                action = await asyncio.wait_for(batcher.act(obs, z, True), timeout=10.0)
+                np.testing.assert_allclose(action, bfm.act(obs, z).numpy(), atol=1e-6)
+        finally:
+            await batcher.stop()
+
+    asyncio.run(main())
+    assert seen == [(1, 1)] * 5

@@ -95,7 +95,7 @@ def test_python_m_service_serves_on_loopback(tiny_checkpoint):
         text=True,
     )
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120  # ready includes its rollout worker processes having loaded
         while True:
             try:
                 if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:

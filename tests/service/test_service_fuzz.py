@@ -19,7 +19,7 @@ from schemathesis import GenerationMode
 
 import model
 import sim
-from service.routers import rollout
+from service import tasks
 from service.schemas import MAX_SPEC_TERMS
 from sim import motions
 
@@ -179,7 +179,7 @@ def fuzz(operation, mode: GenerationMode, url: str, refused: Refusals) -> None:
 
 def test_every_check_passes_on_every_operation(api_schema, server, bfm, tiny_checkpoint, monkeypatch):
     # Generated rollouts may ask for up to max_steps (300) steps each: keep the default short for the fuzz.
-    monkeypatch.setattr(rollout, "DEFAULT_STEPS", 5)
+    monkeypatch.setattr(tasks, "DEFAULT_STEPS", 5)
     refused = Refusals(server, bfm, tiny_checkpoint)
     operations = [result.ok() for result in api_schema.get_all_operations()]
     paths = {op.path for op in operations}

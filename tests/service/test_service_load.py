@@ -1,4 +1,5 @@
-"""A bounded load test: 16 concurrent clients on every kind of route, no errors, no growth in threads or fds."""
+"""A bounded load test: 16 concurrent clients on every kind of route, no errors, no growth in threads, fds or
+memory, in the server's process and in each rollout worker process."""
 
 from __future__ import annotations
 
@@ -21,8 +22,19 @@ OBS = np.zeros((4, 67), np.float32)
 Z = np.ones(16, np.float32)
 
 
-def process_resources() -> tuple[int, int]:
-    return len(os.listdir("/proc/self/task")), len(os.listdir("/proc/self/fd"))
+MEMORY_SLACK_MIB = 32.0  # allocator and import noise; a leak per request over the run is far above it
+
+
+def process_resources(pid: int | str = "self") -> tuple[int, int]:
+    return len(os.listdir(f"/proc/{pid}/task")), len(os.listdir(f"/proc/{pid}/fd"))
+
+
+def resident_mib(pid: int | str = "self") -> float:
+    with open(f"/proc/{pid}/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    raise AssertionError(f"no VmRSS for process {pid}")
 
 
 def thread_names() -> list[str]:
@@ -117,10 +129,25 @@ def run_load(url: str, scale: float = 1.0) -> tuple[int, int, list[str]]:
 def test_sixteen_clients_no_errors_no_resource_growth(server):
     # Warm-up: lazily started workers, pools and the recorder's blueprint stream reach their steady size.
     run_load(server.url, scale=0.1)
-    httpx.post(f"{server.url}/rollout", json={"z": Z.tolist(), "steps": 2, "format": "rrd"}, timeout=30)
+    # One recording per rollout worker at once, so that each worker process builds its recorder now.
+    recordings = [
+        threading.Thread(
+            target=httpx.post,
+            args=(f"{server.url}/rollout",),
+            kwargs={"json": {"z": Z.tolist(), "steps": 100, "format": "rrd"}, "timeout": 60},
+        )
+        for _ in range(server.settings.rollout_workers)
+    ]
+    for t in recordings:
+        t.start()
+    for t in recordings:
+        t.join()
     time.sleep(0.5)
     threads_before, fds_before = process_resources()
     names_before = thread_names()
+    workers = server.app.state.service.rollouts.worker_pids()
+    workers_before = {pid: (*process_resources(pid), resident_mib(pid)) for pid in workers}
+    memory_before = resident_mib()
     made, answered, errors = run_load(server.url)
     assert not errors, errors[:10]
     assert answered == made, (answered, made)
@@ -130,3 +157,9 @@ def test_sixteen_clients_no_errors_no_resource_growth(server):
     threads_after, fds_after = process_resources()
     assert threads_after <= threads_before, (names_before, thread_names())
     assert fds_after <= fds_before, (fds_before, fds_after)
+    assert resident_mib() <= memory_before + MEMORY_SLACK_MIB, (memory_before, resident_mib())
+    assert server.app.state.service.rollouts.worker_pids() == workers  # none died and was replaced
+    for pid, (threads, fds, memory) in workers_before.items():
+        threads_now, fds_now = process_resources(pid)
+        assert threads_now <= threads and fds_now <= fds, (pid, (threads, fds), (threads_now, fds_now))
+        assert resident_mib(pid) <= memory + MEMORY_SLACK_MIB, (pid, memory, resident_mib(pid))

@@ -242,12 +242,54 @@ def test_a_client_gone_before_the_stream_starts_frees_the_worker(server):
         if message["type"] == "http.response.start":
             raise OSError("the client is gone")
 
+    pool = server.app.state.service.rollouts
+
     async def request_and_leave():
-        pool = server.app.state.service.rollouts
         await server.app(scope, receive, send)
         deadline = time.monotonic() + 30.0  # generous: without the fix the worker waits forever
         while pool.in_flight > 0:
             assert time.monotonic() < deadline, "a rollout whose client left holds its worker"
             await asyncio.sleep(0.02)
 
-    asyncio.run(request_and_leave())
+    # On the server's own loop: the rollout workers' sockets belong to it.
+    asyncio.run_coroutine_threadsafe(request_and_leave(), pool.loop).result(timeout=30)
+
+
+def test_a_recording_cancelled_by_the_server_is_a_503_never_an_empty_200():
+    import asyncio
+
+    from service.errors import ServiceError
+    from service.routers import rollout
+
+    class CancelledJob:  # what a worker reports for a recording the server's shutdown stopped
+        abandoned = False
+
+        async def outcome(self):
+            return {"summary": {"type": "summary", "steps": 3, "status": "cancelled"}, "rrd": None}
+
+        def abandon(self):
+            self.abandoned = True
+
+    job = CancelledJob()
+    with pytest.raises(ServiceError) as refused:
+        asyncio.run(rollout._recording(None, job))
+    assert refused.value.status == 503 and "cancelled" in refused.value.detail and job.abandoned
+
+
+def test_a_worker_that_dies_ends_its_rollout_with_an_error_and_is_replaced(server, client):
+    import os
+    import signal
+
+    pool = server.app.state.service.rollouts
+    with httpx.Client(base_url=server.url, timeout=60) as other:
+        with other.stream("POST", "/rollout", json={"z": Z, "steps": 300}) as answer:
+            lines = answer.iter_lines()
+            assert json.loads(next(lines))["type"] == "frame"
+            killed = pool.worker_pids()
+            for pid in killed:  # the busy one and the idle one
+                os.kill(pid, signal.SIGKILL)
+            summary = [json.loads(line) for line in lines][-1]
+    assert summary["type"] == "summary" and summary["status"] == "error", summary
+    frames, summary = frames_and_summary(client.post("/rollout", json={"z": Z, "steps": 5}, timeout=120))
+    assert summary["status"] == "done" and len(frames) == 5
+    assert set(pool.worker_pids()) - set(killed), "no replacement worker ran the second rollout"

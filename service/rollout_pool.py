@@ -1,0 +1,286 @@
+"""The server's side of the rollout workers: a bounded pool of processes, back-pressure and cancellation.
+
+Each worker is a process of its own (service/rollout_worker.py) with its own model and simulator, loaded
+once when the pool starts (the lifespan waits for them), so that rollouts run beside each other and beside the event loop without
+sharing its GIL. The pool never queues: when every worker is busy a new rollout is refused at once (503 +
+Retry-After). A job's one reader task (`_pump`) reads the worker's messages into a small queue, so a slow
+client slows the worker down (the socket fills) rather than growing memory. `abandon()` (the client went
+away) sends CANCEL and discards what still comes; the worker is free again only once it answered END.
+A worker that dies is replaced by a fresh one when next needed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import socket
+import subprocess
+import sys
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+
+from bfm_client import codec
+
+from service.errors import ServiceError
+from service.metrics import Metrics
+from service.rollout_worker import CANCEL, DATA, END, FAILED, HEADER, JOB, READY, message
+from service.rollouts import RolloutPlan, ended_summary, summary_message
+from service.wire import encode_line
+
+log = logging.getLogger("service")
+QUEUED_WRITES = 8  # groups of frames read ahead of a slow client
+STOP_S = 5.0  # how long a worker may take to exit before it is killed
+
+
+@dataclass(frozen=True)
+class WorkerCommand:
+    """What every worker process loads: the served checkpoint, on the same device and backend."""
+
+    checkpoint: str
+    device: str
+    backend_spec: dict
+    torch_threads: int = 1
+
+
+CANCELLED = {"summary": summary_message(ended_summary("cancelled")), "rrd": None}  # a job that never ran
+
+
+class PoolFull(ServiceError):
+    def __init__(self, retry_after_s: int) -> None:
+        super().__init__(503, "all rollout workers are busy; retry later", headers={"Retry-After": str(retry_after_s)})
+
+
+class WorkerStartError(Exception):
+    """A rollout worker could not load; the message says why."""
+
+
+class _WorkerGone(Exception):
+    pass
+
+
+class _Process:
+    """One worker process and the server's end of its socket. A replacement for a dead one loads when its
+    first job needs it."""
+
+    def __init__(self, command: WorkerCommand) -> None:
+        ours, theirs = socket.socketpair()
+        # The worker imports what this process imports, from the same places.
+        paths = [os.path.abspath(path or ".") for path in sys.path]
+        argv = [sys.executable, "-m", "service.rollout_worker", "--fd", str(theirs.fileno())]
+        argv += ["--checkpoint", command.checkpoint, "--device", command.device]
+        argv += ["--backend", json.dumps(command.backend_spec), "--torch-threads", str(command.torch_threads)]
+        self.process = subprocess.Popen(
+            argv, pass_fds=[theirs.fileno()], env={**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
+        )
+        theirs.close()
+        self._socket = ours
+        self._streams: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
+        self._ready: asyncio.Task | None = None
+        self.dead = False
+
+    async def _connect(self) -> None:
+        self._streams = await asyncio.open_unix_connection(sock=self._socket)
+        kind, payload = await self.receive()
+        if kind == FAILED:
+            raise _WorkerGone(f"the rollout worker could not start: {payload.decode(errors='replace')}")
+        if kind != READY:
+            raise _WorkerGone(f"the rollout worker sent {kind!r} before it was ready")
+
+    async def ready(self) -> None:
+        """Wait until the worker has loaded (the first call starts the wait, later ones share it)."""
+        if self._ready is None:
+            self._ready = asyncio.create_task(self._connect())
+        try:
+            await asyncio.shield(self._ready)
+        except (_WorkerGone, OSError, asyncio.IncompleteReadError) as error:
+            self.dead = True
+            raise _WorkerGone(str(error) or "the rollout worker exited") from None
+
+    async def receive(self) -> tuple[bytes, bytes]:
+        reader = self._streams[0]
+        try:
+            kind, length = HEADER.unpack(await reader.readexactly(HEADER.size))
+            return kind, await reader.readexactly(length) if length else b""
+        except (asyncio.IncompleteReadError, OSError):
+            self.dead = True
+            raise _WorkerGone("the rollout worker exited") from None
+
+    def send(self, kind: bytes, payload: bytes = b"") -> None:
+        if self._streams is not None and not self._streams[1].is_closing():
+            self._streams[1].write(message(kind, payload))
+
+    async def stop(self) -> None:
+        """Close the socket (a loaded worker exits at end of file), wait a while, then kill; a worker still
+        loading has nothing to clean up and is stopped at once."""
+        loaded = self._ready is not None and self._ready.done() and not self._ready.cancelled()
+        if self._ready is not None and not self._ready.done():
+            self._ready.cancel()
+        if self._streams is not None:
+            self._streams[1].close()
+        else:
+            self._socket.close()
+        if not loaded:
+            self.process.terminate()
+        for _ in range(int(STOP_S / 0.02)):
+            if self.process.poll() is not None:
+                return
+            await asyncio.sleep(0.02)
+        self.process.kill()
+        await asyncio.to_thread(self.process.wait)
+
+
+class RolloutJob:
+    """One rollout on one worker: its bytes as they come (`chunks`) or its outcome (`outcome`)."""
+
+    def __init__(self, pool: RolloutPool, worker: _Process, plan: RolloutPlan, transport: str) -> None:
+        self._pool = pool
+        self._worker = worker
+        self._queue: asyncio.Queue[bytes | None] = asyncio.Queue(QUEUED_WRITES)
+        self._abandoned = False
+        self._sent = False  # the worker has the job (before, there is nothing to cancel in it)
+        self._outcome: asyncio.Future[dict] = asyncio.get_running_loop().create_future()
+        self._job = codec.packb({"plan": plan.to_message(), "transport": transport})
+        self._transport = transport
+        self._pump_task = asyncio.create_task(self._pump(), name="rollout-pump")
+
+    async def _pump(self) -> None:
+        try:
+            outcome = await self._run()
+        except asyncio.CancelledError:  # the pool is closing, or the job was abandoned before it started
+            self._finish(CANCELLED)
+            raise
+        except Exception:  # a bug: free the slot all the same, and never reuse a worker in an unknown state
+            log.exception("rollout job failed")
+            self._worker.dead = True
+            outcome = {"summary": summary_message(ended_summary("error", "internal error")), "rrd": None}
+        self._finish(outcome)
+        await self._put(None)  # the end, for `chunks`
+
+    async def _run(self) -> dict:
+        try:
+            await self._worker.ready()
+            self._worker.send(JOB, self._job)
+            self._sent = True
+            while True:
+                kind, payload = await self._worker.receive()
+                if kind == DATA:
+                    await self._put(payload)
+                elif kind == END:
+                    return codec.unpackb(payload)
+        except _WorkerGone as error:
+            log.error("rollout worker %s: %s", self._worker.process.pid, error)
+            summary = summary_message(ended_summary("error", f"internal error: {error}"))
+            if self._transport != "rrd":  # the stream still ends with a summary line
+                await self._put(encode_line(summary, self._transport == "msgpack"))
+            return {"summary": summary, "rrd": None}
+
+    async def _put(self, data: bytes | None) -> None:
+        if not self._abandoned:
+            await self._queue.put(data)
+
+    def _finish(self, outcome: dict) -> None:
+        if self._outcome.done():
+            return
+        self._pool._release(self, outcome["summary"])
+        self._outcome.set_result(outcome)
+
+    async def chunks(self) -> AsyncIterator[bytes]:
+        """The stream's bytes, in the groups they came in (whatever is already there joined into one)."""
+        while True:
+            items = [await self._queue.get()]
+            while not self._queue.empty():
+                items.append(self._queue.get_nowait())
+            data = b"".join(item for item in items if item is not None)
+            if data:
+                yield data
+            if items[-1] is None:
+                return
+
+    async def outcome(self) -> dict:
+        """{"summary": {...}, "rrd": bytes or None}, once the worker has finished."""
+        return await asyncio.shield(self._outcome)
+
+    def abandon(self) -> None:
+        """Nobody reads this job any more: stop the rollout, and read what remains only to throw it away."""
+        if self._abandoned:
+            return
+        self._abandoned = True
+        while not self._queue.empty():
+            self._queue.get_nowait()
+        if self._outcome.done():
+            return
+        if self._sent:
+            self._worker.send(CANCEL)
+        else:  # still waiting for its worker to load (or not even started: then cancel alone would not finish)
+            self._pump_task.cancel()
+            self._finish(CANCELLED)
+
+
+class RolloutPool:
+    def __init__(self, size: int, command: WorkerCommand, metrics: Metrics, retry_after_s: int = 1) -> None:
+        self.size = size
+        self.command = command
+        self.metrics = metrics
+        self.retry_after_s = retry_after_s
+        self._idle: list[_Process] = []
+        self._jobs: set[RolloutJob] = set()
+        self._closing = False
+        self._stopping: set[asyncio.Task] = set()  # dead workers being reaped
+        self.loop: asyncio.AbstractEventLoop | None = None  # the one the workers' sockets belong to
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._jobs)
+
+    def worker_pids(self) -> list[int]:
+        """The worker processes' ids, busy and idle (for the load test's resource checks)."""
+        return sorted(worker.process.pid for worker in [*self._idle, *(job._worker for job in self._jobs)])
+
+    async def start(self) -> None:
+        """Start every worker process and wait until each has loaded (in parallel): the server is ready for
+        rollouts once it answers at all. A worker that cannot start is a WorkerStartError naming why."""
+        self.loop = asyncio.get_running_loop()
+        self._idle = [_Process(self.command) for _ in range(self.size)]
+        try:
+            await asyncio.gather(*(worker.ready() for worker in self._idle))
+        except _WorkerGone as error:
+            await self.close()
+            raise WorkerStartError(str(error)) from None
+
+    def submit(self, plan: RolloutPlan, transport: str) -> RolloutJob:
+        """Start `plan` on a free worker, or raise PoolFull at once."""
+        if self._closing:
+            raise ServiceError(503, "the server is shutting down", headers={"Retry-After": str(self.retry_after_s)})
+        if not self._idle:
+            raise PoolFull(self.retry_after_s)
+        worker = self._idle.pop()
+        if worker.dead or worker.process.poll() is not None:  # died while idle, or in its last job
+            stopping = asyncio.get_running_loop().create_task(worker.stop())
+            self._stopping.add(stopping)  # the loop keeps only a weak reference to a task
+            stopping.add_done_callback(self._stopping.discard)
+            worker = _Process(self.command)
+        job = RolloutJob(self, worker, plan, transport)
+        self._jobs.add(job)
+        self.metrics.rollouts_in_flight.inc()
+        return job
+
+    def _release(self, job: RolloutJob, summary: dict) -> None:
+        self._jobs.discard(job)
+        self.metrics.rollouts_in_flight.dec()
+        self.metrics.steps.inc(summary["steps"])
+        self.metrics.rollouts.labels(summary["status"]).inc()
+        if not self._closing:
+            self._idle.append(job._worker)
+
+    async def close(self) -> None:
+        """Stop every running rollout and every worker."""
+        self._closing = True
+        workers = [job._worker for job in self._jobs] + self._idle
+        for job in list(self._jobs):
+            job.abandon()
+        for job in list(self._jobs):
+            job._pump_task.cancel()
+        await asyncio.gather(*(worker.stop() for worker in workers), return_exceptions=True)
+        self._idle.clear()

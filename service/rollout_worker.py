@@ -1,0 +1,181 @@
+"""A rollout worker process: its own model, simulator and recorder, loaded once; plans in, encoded frames out.
+
+`python -m service.rollout_worker --fd N ...` is started by service/rollout_pool.py with one end of a socket
+pair. Messages both ways are a kind byte, a 4-byte length and a payload (msgpack where structured; no pickle):
+
+    server -> worker   JOB {plan, transport}   CANCEL (stop the running rollout at its next step)
+    worker -> server   READY   DATA <bytes to forward as they are>   END {summary, rrd}   FAILED <reason>
+
+Frames are encoded here, in the requested transport, and sent in small groups, so that the server's event
+loop only forwards bytes. End of file on the socket (the server closed it or died) stops the worker.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import select
+import signal
+import socket
+import struct
+import sys
+
+import mujoco
+import torch
+from bfm_client import codec
+
+import model as bfm
+import sim
+from service.rollouts import FrameWriter, RolloutPlan, TrajectoryRecorder, ended_summary, simulate, summary_message
+from service.wire import encode_line
+from sim.bodies import BodyPoses
+
+JOB, CANCEL, READY, DATA, END, FAILED = b"J", b"C", b"R", b"D", b"E", b"F"
+HEADER = struct.Struct("!cI")
+TRANSPORTS = ("jsonl", "msgpack", "rrd")
+
+log = logging.getLogger("service.rollout_worker")
+
+
+def message(kind: bytes, payload: bytes = b"") -> bytes:
+    return HEADER.pack(kind, len(payload)) + payload
+
+
+class Channel:
+    """The worker's end of the socket: blocking reads and writes, and a non-blocking check for CANCEL."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.closed = False  # the server's end is gone
+        self._cancel = False
+
+    def _read_exactly(self, n: int) -> bytes | None:
+        chunks = []
+        while n:
+            chunk = self.sock.recv(n)
+            if not chunk:
+                self.closed = True
+                return None
+            chunks.append(chunk)
+            n -= len(chunk)
+        return b"".join(chunks)
+
+    def receive(self) -> tuple[bytes, bytes] | None:
+        """The next message from the server, or None once it closed its end."""
+        head = self._read_exactly(HEADER.size)
+        if head is None:
+            return None
+        kind, length = HEADER.unpack(head)
+        payload = self._read_exactly(length) if length else b""
+        return None if payload is None else (kind, payload)
+
+    def send(self, kind: bytes, payload: bytes = b"") -> None:
+        self.sock.sendall(message(kind, payload))
+
+    def start_job(self) -> None:
+        self._cancel = False
+
+    def cancelled(self) -> bool:
+        """Polled once per step: a select with no wait, so a running rollout sees CANCEL or end of file."""
+        while not self._cancel and select.select([self.sock], [], [], 0)[0]:
+            received = self.receive()
+            if received is None or received[0] == CANCEL:
+                self._cancel = True
+        return self._cancel
+
+
+class Worker:
+    def __init__(self, checkpoint: str, device: str, backend_spec: dict) -> None:
+        self.model = bfm.load(checkpoint, device=device)
+        self.backend = sim.make_backend(backend_spec)
+        self.poses = BodyPoses(self.backend.model)  # this process's own scratch MjData
+        self._recorder = None  # built at the first recording: rerun costs seconds of start-up to import
+
+    @property
+    def recorder(self):
+        if self._recorder is None:
+            from service.recording import Recorder  # late on purpose: start-up time, not an import cycle
+
+            self._recorder = Recorder(self.backend.model, self.backend.control_dt)
+        return self._recorder
+
+    def run(self, channel: Channel, job: dict) -> None:
+        """One rollout: frames as DATA in the job's transport (or a recording), then END with the summary."""
+        transport = job["transport"]
+        plan = RolloutPlan.from_message(job["plan"])
+        rrd = None
+        channel.start_job()
+        try:
+            if transport == "rrd":
+                frames = TrajectoryRecorder(
+                    plan.steps, self.backend.nq, self.backend.action_dim, plan.score is not None
+                )
+                summary = simulate(self.model, self.backend, plan, frames, channel.cancelled)
+                if summary.status != "cancelled":
+                    rrd = self.recorder.build(frames.trajectory(plan.task, summary_message(summary)))
+            else:
+                writer = FrameWriter(
+                    lambda item: encode_line(item, transport == "msgpack"),
+                    self.backend.control_dt,
+                    lambda data: channel.send(DATA, data),
+                    self.poses if plan.bodies else None,
+                )
+                summary = simulate(self.model, self.backend, plan, writer, channel.cancelled)
+                writer.finish(summary)
+        except ConnectionError:  # the server is gone: nobody to tell
+            raise
+        except Exception:  # a bug: still end the job cleanly, and say where to look
+            log.exception("rollout failed")
+            summary = ended_summary("error", "internal error; the server log has the details")
+            if transport != "rrd":
+                channel.send(DATA, encode_line(summary_message(summary), transport == "msgpack"))
+        channel.send(END, codec.packb({"summary": summary_message(summary), "rrd": rrd}))
+
+    def close(self) -> None:
+        if self._recorder is not None:
+            self._recorder.close()
+
+
+def serve(channel: Channel, worker: Worker) -> None:
+    channel.send(READY)
+    while (received := channel.receive()) is not None:
+        kind, payload = received
+        if kind == JOB:
+            worker.run(channel, codec.unpackb(payload))
+        # a CANCEL that arrives between jobs was for the rollout that just ended: nothing to stop
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m service.rollout_worker", description=__doc__)
+    parser.add_argument("--fd", type=int, required=True, help="this worker's end of the socket pair")
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--backend", required=True, help="the backend spec, as JSON")
+    parser.add_argument("--torch-threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the server stops us itself
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    mujoco.set_mju_user_warning(lambda text: log.warning("mujoco: %s", text))
+    torch.set_num_threads(args.torch_threads)
+    channel = Channel(socket.socket(fileno=args.fd))
+    try:
+        worker = Worker(args.checkpoint, args.device, json.loads(args.backend))
+    except Exception as error:  # noqa: BLE001 (whatever it is, the server must hear it, not wait)
+        channel.send(FAILED, f"{type(error).__name__}: {error}".encode())
+        return 1
+    try:
+        serve(channel, worker)
+    except ConnectionError:
+        pass  # the server went away mid-job
+    finally:
+        worker.close()
+    return 0
+
+
+if __name__ == "__main__":
+    code = main()
+    logging.shutdown()
+    sys.stderr.flush()
+    os._exit(code)  # skips the interpreter's teardown of torch, MuJoCo and dm_control: seconds, needed by none

@@ -281,14 +281,16 @@ def test_a_worker_that_dies_ends_its_rollout_with_an_error_and_is_replaced(serve
     import signal
 
     pool = server.app.state.service.rollouts
-    with httpx.Client(base_url=server.url, timeout=60) as other:
-        with other.stream("POST", "/rollout", json={"z": Z, "steps": 300}) as answer:
-            lines = answer.iter_lines()
-            assert json.loads(next(lines))["type"] == "frame"
-            killed = pool.worker_pids()
-            for pid in killed:  # the busy one and the idle one
-                os.kill(pid, signal.SIGKILL)
-            summary = [json.loads(line) for line in lines][-1]
+    with (
+        httpx.Client(base_url=server.url, timeout=60) as other,
+        other.stream("POST", "/rollout", json={"z": Z, "steps": 300}) as answer,
+    ):
+        lines = answer.iter_lines()
+        assert json.loads(next(lines))["type"] == "frame"
+        killed = pool.worker_pids()
+        for pid in killed:  # the busy one and the idle one
+            os.kill(pid, signal.SIGKILL)
+        summary = [json.loads(line) for line in lines][-1]
     assert summary["type"] == "summary" and summary["status"] == "error", summary
     frames, summary = frames_and_summary(client.post("/rollout", json={"z": Z, "steps": 5}, timeout=120))
     assert summary["status"] == "done" and len(frames) == 5

@@ -3,10 +3,10 @@
 Each worker is a process of its own (service/rollout_worker.py) with its own model and simulator, loaded
 once when the pool starts (the lifespan waits for them), so that rollouts run beside each other and beside
 the event loop without sharing its GIL. The pool never queues: when every worker is busy a new rollout is
-refused at once (503 + Retry-After). A job's one reader task (`_pump`) reads the worker's messages into a small queue, so a slow
-client slows the worker down (the socket fills) rather than growing memory. `abandon()` (the client went
-away) sends CANCEL and discards what still comes; the worker is free again only once it answered END.
-A worker that dies is replaced by a fresh one when next needed.
+refused at once (503 + Retry-After). A job's one reader task (`_pump`) reads the worker's messages into a
+small queue, so a slow client slows the worker down (the socket fills) rather than growing memory.
+`abandon()` (the client went away) sends CANCEL and discards what still comes; the worker is free again only
+once it answered END. A worker that dies is replaced by a fresh one when next needed.
 """
 
 from __future__ import annotations

@@ -16,6 +16,8 @@ from bench.timing import Rounds
 ROOT = Path(__file__).resolve().parents[2]
 SECTIONS = {
     "act_latency",
+    "wire_floor",
+    "control_beside_bulk",
     "act_throughput",
     "rollout_modes",
     "rollout_concurrency",
@@ -60,3 +62,19 @@ def test_quick_suite_writes_results_with_finite_positive_ratios(tmp_path):
     assert all(r["label"] in markdown for r in ratios)
     png = (tmp_path / "latency_vs_concurrency.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
+
+    # --only measures one section again and keeps the others of the report already there.
+    before = results["sections"]
+    again = subprocess.run(
+        [sys.executable, "-m", "bench", "--quick", "--only", "codec", "--out", str(tmp_path)],
+        cwd=ROOT,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert again.returncode == 0, again.stderr[-3000:]
+    after = json.loads((tmp_path / "results.json").read_text())["sections"]
+    assert set(after) == SECTIONS
+    assert all(after[key] == before[key] for key in SECTIONS - {"codec"})
+    assert after["codec"]["samples"] != before["codec"]["samples"]  # measured again

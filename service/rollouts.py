@@ -81,7 +81,7 @@ def simulate(
 ) -> RolloutSummary:
     """Run `plan` on `backend`, handing each step to `sink`; stops at the first step where `cancelled()`."""
     started = time.perf_counter()
-    score = None if plan.score is None else sim.parse_reward(plan.score)  # checked by the planner already
+    score = None if plan.score is None else backend.rewards.parse(plan.score)  # checked by the planner already
     z = torch.tensor(plan.z, dtype=torch.float32, device=model.device)  # one copy (msgpack arrays are read-only)
     generator = None if plan.mean else torch.Generator(device=model.device).manual_seed(plan.seed or 0)
     status, detail, total, steps = "done", None, 0.0, 0
@@ -95,7 +95,7 @@ def simulate(
             action = to_numpy(model.act(obs, z[t : t + 1] if per_step else z, mean=plan.mean, generator=generator)[0])
             obs = backend.step(action)
             steps += 1
-            reward = None if score is None else float(score(backend.features())[0])
+            reward = None if score is None else float(score(backend.reward_states())[0])
             total += reward or 0.0
             if not sink(t, backend.get_state()[0], action, reward):
                 status = "cancelled"

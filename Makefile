@@ -11,7 +11,7 @@ $(VENV)/.installed: pyproject.toml clients/python/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ./clients/python -e '.[dev]'
+	$(PY) -m pip install -q -e ./clients/python -e '.[dev,ray]'
 	touch $@
 
 # HumEnv (CC BY-NC 4.0, optional) from its public source: make humenv HUMENV_SRC=../shared/vendor/humenv.

@@ -71,11 +71,13 @@ async def _raw_client(port: int, prepared: bytes, stop: float, latencies: list[f
     return done
 
 
-def act_load(port: int, obs_dim: int, z_dim: int, clients: int, seconds: float) -> tuple[float, list[float]]:
+def act_load(
+    port: int, obs_dim: int, z_dim: int, clients: int, seconds: float, path: str = "/act"
+) -> tuple[float, list[float]]:
     """Requests per second from `clients` concurrent keep-alive connections (one observation each, msgpack),
     and every request's latency in seconds."""
     body = codec.packb({"obs": np.zeros(obs_dim, np.float32), "z": np.ones(z_dim, np.float32)})
-    prepared, latencies = rawhttp.request(port, "/act", body), []
+    prepared, latencies = rawhttp.request(port, path, body), []
 
     async def main() -> int:
         stop = time.monotonic() + seconds

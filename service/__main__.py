@@ -46,6 +46,15 @@ def main(argv: list[str] | None = None) -> int:
     except StartupError as error:
         print(f"bfm-serve: {error}", file=sys.stderr)
         return 1
+    if settings.engine == "ray":  # each replica loads its own copy: this one only checked the checkpoint
+        try:
+            from service.engines.ray_local import run
+        except ModuleNotFoundError as error:
+            if error.name != "ray":
+                raise
+            print("bfm-serve: --engine ray needs Ray: pip install -e '.[ray]'", file=sys.stderr)
+            return 1
+        return run(settings)
     common = {
         "host": settings.host,
         "port": settings.port,

@@ -17,6 +17,7 @@ import asyncio
 from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -120,3 +121,13 @@ class ActBatcher:
             obs = np.concatenate([p.obs for p in batch])
             z = np.concatenate([np.broadcast_to(p.z, (len(p.obs), p.z.shape[1])) for p in batch])
         return to_numpy(self.model.act(obs, z, mean=mean))
+
+
+class Batcher(Protocol):
+    """What the /act route needs of a batcher: `ActBatcher`, or Ray Serve's (service/engines/ray_serve.py)."""
+
+    def start(self) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    async def act(self, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray: ...

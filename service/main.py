@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
+from service.batching import Batcher
 from service.errors import CatchAllMiddleware, install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
 from service.openapi import facts, specialise
+from service.replica import ReplicaHeaderMiddleware, process_name
 from service.routers import act, docs, health, home, infer, model, playground, rollout
 from service.schemas import ErrorResponse
 from service.security import APIKeyMiddleware, BodyLimitMiddleware
@@ -35,15 +38,25 @@ ERRORS = {
 }
 
 
-def create_app(settings: Settings | None = None, preloaded: Checkpoint | None = None) -> FastAPI:
-    """The app for `settings` (default: from the environment); `preloaded` skips loading in the lifespan."""
+def create_app(
+    settings: Settings | None = None,
+    preloaded: Checkpoint | None = None,
+    *,
+    replica: str | None = None,
+    make_batcher: Callable[[ServiceState], Batcher] | None = None,
+) -> FastAPI:
+    """The app for `settings` (default: from the environment); `preloaded` skips loading in the lifespan.
+
+    `replica` names this process in `X-BFM-Replica` (default host:pid); `make_batcher` replaces the /act
+    micro-batcher by another with its interface (Ray Serve's batching, see service/engines/ray_serve.py).
+    """
     settings = settings or get_settings()
     metrics = Metrics()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         checkpoint = preloaded or await asyncio.to_thread(load_checkpoint, settings)
-        state = ServiceState(settings, checkpoint, metrics)
+        state = ServiceState(settings, checkpoint, metrics, make_batcher)
         await state.start()  # includes loading the rollout worker processes
         app.state.service = state
         app.openapi_schema = None  # the next /openapi.json is this model's
@@ -86,4 +99,5 @@ def create_app(settings: Settings | None = None, preloaded: Checkpoint | None = 
         app.add_middleware(APIKeyMiddleware, api_key=settings.api_key.get_secret_value())
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
+    app.add_middleware(ReplicaHeaderMiddleware, name=replica or process_name())  # outermost: on every answer
     return app

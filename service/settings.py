@@ -65,6 +65,12 @@ class Settings(BaseSettings):
         1024, ge=0, le=1_000_000, description="z of named rewards kept for repeated requests (LRU); 0: no cache"
     )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field("info", description="server log level")
+    engine: Literal["uvicorn", "ray"] = Field(
+        "uvicorn", description="uvicorn: this machine; ray: Ray Serve replicas (needs the `ray` extra)"
+    )
+    replicas: int = Field(1, ge=1, le=1024, description="Ray Serve replicas (engine ray), each with its own model")
+    replica_cpus: float = Field(1.0, gt=0, le=256, description="CPUs Ray reserves per replica (engine ray)")
+    ray_address: str | None = Field(None, description="Ray cluster to join (engine ray; default: start one here)")
 
 
 @lru_cache

@@ -26,7 +26,7 @@ import sim
 import sim.buffers
 from model.checkpoint import WEIGHTS_FILE
 from relabel import RelabelBuffer
-from service.batching import ActBatcher
+from service.batching import ActBatcher, Batcher
 from service.errors import ServiceError, bad_input
 from service.metrics import Metrics
 from service.rollout_pool import RolloutPool, WorkerCommand, WorkerStartError
@@ -76,10 +76,17 @@ class ServiceState:
     act_lane: ThreadPoolExecutor  # the /act and WebSocket forward passes, nothing else
     bulk_lane: ThreadPoolExecutor  # inference, /value, request-side sim conversions, rollout planning
     z_cache: ZCache  # z of rewards relabelled on the buffer
-    batcher: ActBatcher  # /act and the WebSocket stream, on the act lane
+    batcher: Batcher  # /act and the WebSocket stream, on the act lane
     rollouts: RolloutPool  # worker processes, each with its own model, simulator and recorder
 
-    def __init__(self, settings: Settings, checkpoint: Checkpoint, metrics: Metrics) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        checkpoint: Checkpoint,
+        metrics: Metrics,
+        make_batcher: Callable[[ServiceState], Batcher] | None = None,
+    ) -> None:
+        """`make_batcher(self)` replaces the /act micro-batcher (Ray Serve's batching on that engine)."""
         self.settings = settings
         self.model = checkpoint.model
         self.backend = checkpoint.backend
@@ -90,12 +97,16 @@ class ServiceState:
         self.act_lane = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-act")
         self.bulk_lane = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-bulk")
         self.z_cache = ZCache(settings.z_cache_size, metrics.record_z_lookup)
-        self.batcher = ActBatcher(
-            self.model,
-            self.act_lane,
-            settings.act_batch_window_ms / 1e3,
-            settings.act_max_batch_rows,
-            metrics.record_batch,
+        self.batcher = (
+            make_batcher(self)
+            if make_batcher
+            else ActBatcher(
+                self.model,
+                self.act_lane,
+                settings.act_batch_window_ms / 1e3,
+                settings.act_max_batch_rows,
+                metrics.record_batch,
+            )
         )
         command = WorkerCommand(
             str(checkpoint.path.resolve()), settings.device, self.backend.spec(), settings.torch_threads

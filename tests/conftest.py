@@ -1,5 +1,6 @@
-"""Fixtures shared across test packages: a tiny but complete checkpoint (model, metadata, inference buffer)."""
+"""Fixtures shared across test packages: a tiny but complete checkpoint (model, metadata, inference buffer), Ray."""
 
+import os
 from pathlib import Path
 
 import pytest
@@ -22,3 +23,13 @@ def humenv_checkpoint(tmp_path_factory) -> Path:
     if not HUMENV_AVAILABLE:
         pytest.skip(HUMENV_REASON)
     return public_humenv_checkpoint(tmp_path_factory.mktemp("checkpoints") / "humenv")
+
+
+@pytest.fixture(scope="session")
+def ray_local():
+    """One local Ray instance for the whole run (2 CPUs, no dashboard, no usage reporting): Ray starts slowly."""
+    ray = pytest.importorskip("ray", reason="needs the ray extra: pip install -e '.[ray]'")
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

@@ -27,7 +27,7 @@ def test_readme_opens_with_the_two_commands_ci_runs():
 def test_makefile_installs_cpu_torch_before_the_project():
     makefile = (ROOT / "Makefile").read_text()
     torch_line = makefile.index("pip install -q torch==2.13.0")
-    project_line = makefile.index("-e ./clients/python -e '.[dev]'")
+    project_line = makefile.index("-e ./clients/python -e '.[dev,ray]'")  # CI runs the Ray tests too
     assert torch_line < project_line
     assert '"torch>=2.3"' in (ROOT / "pyproject.toml").read_text()
 

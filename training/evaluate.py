@@ -1,6 +1,7 @@
 """The evaluation protocol of a checkpoint: zero-shot rewards, goal reaching and tracking against baselines.
 
     python -m training.evaluate CHECKPOINT [--quick] [--episodes N] [--episode-length T] [--seeds 0 1 2]
+                                           [--ray [ADDRESS]] [--ray-workers K]
 
 writes `eval.json` (every number, per episode) and `eval.md` (compact tables) into the checkpoint folder.
 
@@ -25,6 +26,7 @@ import itertools
 import json
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -115,13 +117,15 @@ class Engine:
 
     def run(self, groups: list[Group], steps: int, rewards: list[sim.Reward] = ()) -> list[Trace]:
         rows = [(g, i) for g, group in enumerate(groups) for i in range(len(group.qpos))]
-        parts = [
-            self._run_chunk(groups, rows[s : s + self.batch_size], steps, rewards)
-            for s in range(0, len(rows), self.batch_size)
-        ]
+        chunks = [rows[s : s + self.batch_size] for s in range(0, len(rows), self.batch_size)]
+        parts = self.run_chunks(groups, chunks, steps, rewards)
         flat = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
         bounds = np.cumsum([0] + [len(group.qpos) for group in groups])
         return [Trace(**{name: v[a:b] for name, v in flat.items()}) for a, b in itertools.pairwise(bounds)]
+
+    def run_chunks(self, groups: list[Group], chunks: list[list[tuple[int, int]]], steps: int, rewards) -> list[dict]:
+        """Each chunk's arrays, in order; chunks are independent (training.distributed runs them on Ray)."""
+        return [self._run_chunk(groups, chunk, steps, rewards) for chunk in chunks]
 
     def _run_chunk(self, groups: list[Group], chunk: list[tuple[int, int]], steps: int, rewards) -> dict:
         n, env = len(chunk), self.env
@@ -458,13 +462,18 @@ def hold_action(env, qpos: np.ndarray) -> np.ndarray:
 
 
 # ---- the entry point -----------------------------------------------------------------------------------------
-def evaluate(checkpoint_path: str | Path, config: EvalConfig | dict | None = None) -> dict[str, Any]:
-    """Run the protocol on a checkpoint folder; writes eval.json and eval.md there unless config.write is off."""
+def evaluate(
+    checkpoint_path: str | Path, config: EvalConfig | dict | None = None, make_engine: Callable[..., Engine] = Engine
+) -> dict[str, Any]:
+    """Run the protocol on a checkpoint folder; writes eval.json and eval.md there unless config.write is off.
+
+    `make_engine(bfm, backend, batch_size)` builds the rollout engine (training.distributed: one on Ray).
+    """
     config = EvalConfig(**config) if isinstance(config, dict) else (config or EvalConfig())
     started = time.perf_counter()
     folder = Path(checkpoint_path)
     bfm = model.load(folder)
-    engine = Engine(bfm, bfm.metadata.get("backend") or {"id": "dmc_humanoid"}, config.batch_size)
+    engine = make_engine(bfm, bfm.metadata.get("backend") or {"id": "dmc_humanoid"}, config.batch_size)
     env = engine.env
     if (env.obs_dim, env.action_dim) != (bfm.obs_dim, bfm.action_dim):
         raise ValueError(
@@ -648,6 +657,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rewards", nargs="+", help="library reward names (default: all)")
     parser.add_argument("--batch-size", type=int, help="environments stepped together")
     parser.add_argument("--no-write", action="store_true", help="print the tables, write nothing")
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        metavar="ADDRESS",
+        help="run the episodes on Ray actors: join the cluster at ADDRESS (default: RAY_ADDRESS or a local one)",
+    )
+    parser.add_argument("--ray-workers", type=int, help="Ray actors (default: one per CPU of the cluster)")
     args = parser.parse_args(argv)
     given = {
         "episodes": args.episodes,
@@ -660,7 +677,12 @@ def main(argv: list[str] | None = None) -> None:
     overrides = {k: v for k, v in given.items() if v is not None}
     overrides["write"] = not args.no_write
     config = EvalConfig.quick(**overrides) if args.quick else EvalConfig(**overrides)
-    results = evaluate(args.checkpoint, config)
+    make_engine = Engine
+    if args.ray is not None:
+        from training.distributed import ray_engine
+
+        make_engine = ray_engine(args.ray or None, args.ray_workers, config.torch_threads)
+    results = evaluate(args.checkpoint, config, make_engine)
     print(markdown(results))
     if config.write:
         print(f"\nwrote {Path(args.checkpoint) / 'eval.json'} and eval.md ({results['seconds']:.0f} s)")

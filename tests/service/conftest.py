@@ -6,40 +6,30 @@ from collections.abc import Iterator
 
 import httpx
 import pytest
+from service_helpers import API_KEY, default_settings, strict_settings
 
 import model
-from service.settings import Settings
-from service.testing import RunningServer, free_port, serve_in_thread
-
-API_KEY = "test-key-0123456789"
+from service.testing import RunningServer, serve_in_thread
 
 
 @pytest.fixture(scope="session")
 def server(tiny_checkpoint) -> Iterator[RunningServer]:
-    """The default configuration (no API key), with limits small enough for fast fuzzing."""
-    settings = Settings(
-        checkpoint=tiny_checkpoint, port=free_port(), max_steps=300, rollout_workers=2, act_batch_window_ms=2.0
-    )
-    with serve_in_thread(settings) as running:
+    with serve_in_thread(default_settings(tiny_checkpoint)) as running:
         yield running
 
 
 @pytest.fixture(scope="session")
 def strict_server(tiny_checkpoint) -> Iterator[RunningServer]:
-    """API key, a small body cap, one rollout worker, a long batching window (deterministic batching), and a
-    z cache of two entries (eviction is observable)."""
-    settings = Settings(
-        checkpoint=tiny_checkpoint,
-        z_cache_size=2,
-        port=free_port(),
-        api_key=API_KEY,
-        max_body_bytes=64 * 1024,
-        rollout_workers=1,
-        act_batch_window_ms=100.0,
-        max_steps=5000,
-        retry_after_s=2,
-    )
-    with serve_in_thread(settings) as running:
+    with serve_in_thread(strict_settings(tiny_checkpoint)) as running:
+        yield running
+
+
+@pytest.fixture(scope="session")
+def ray_serve(ray_local):
+    """Serve's proxy on the session's Ray instance, on a free loopback port: apps deploy under route prefixes."""
+    from service.engines.ray_local import local_serve
+
+    with local_serve() as running:
         yield running
 
 

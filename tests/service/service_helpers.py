@@ -2,9 +2,52 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+
 import httpx
 import numpy as np
+import pytest
 from bfm_client import codec
+
+from service.settings import Settings
+from service.testing import RunningServer, serve_in_thread
+
+API_KEY = "test-key-0123456789"
+ENGINES = ["uvicorn", "ray"]
+
+
+def default_settings(checkpoint: Path) -> Settings:
+    """The default configuration (no API key), with limits small enough for fast fuzzing."""
+    return Settings(checkpoint=checkpoint, port=0, max_steps=300, rollout_workers=2, act_batch_window_ms=2.0)
+
+
+def strict_settings(checkpoint: Path) -> Settings:
+    """API key, a small body cap, one rollout worker, a long batching window (deterministic batching), and a
+    z cache of two entries (eviction is observable)."""
+    return Settings(
+        checkpoint=checkpoint,
+        z_cache_size=2,
+        port=0,
+        api_key=API_KEY,
+        max_body_bytes=64 * 1024,
+        rollout_workers=1,
+        act_batch_window_ms=100.0,
+        max_steps=5000,
+        retry_after_s=2,
+    )
+
+
+@contextlib.contextmanager
+def serve_on(engine: str, settings: Settings, request: pytest.FixtureRequest, name: str) -> Iterator[RunningServer]:
+    """`settings` served by uvicorn in a thread, or as Ray Serve application `name` (fixture `ray_serve`)."""
+    if engine == "uvicorn":
+        with serve_in_thread(settings) as running:
+            yield running
+    else:
+        with request.getfixturevalue("ray_serve").serve_app(settings, name) as running:
+            yield running
 
 
 def post_msgpack(client: httpx.Client, path: str, body: dict) -> httpx.Response:

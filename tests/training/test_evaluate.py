@@ -116,3 +116,19 @@ def test_cli_quick(checkpoint, capsys):
     )
     out = capsys.readouterr().out
     assert "| stand |" in out and "| walk |" in out
+
+
+def test_on_ray_the_numbers_equal_the_local_run(checkpoint, ray_local, capsys):
+    """The same tiny protocol, its episodes on two Ray actors: every number equal; the CLI's --ray too."""
+    from training.distributed import ray_engine
+
+    config = EvalConfig.quick(**{**CONFIG.__dict__, "write": False, "batch_size": 8})  # several chunks per run
+    local = evaluate(checkpoint, config)
+    spread = evaluate(checkpoint, config, ray_engine(None, 2, config.torch_threads))
+    assert {k: v for k, v in spread.items() if k != "seconds"} == {k: v for k, v in local.items() if k != "seconds"}
+    argv = [str(checkpoint), "--quick", "--episodes", "1", "--episode-length", "5", "--rewards", "stand"]
+    printed = []
+    for extra in ([], ["--ray", "--ray-workers", "2"]):
+        main([*argv, "--random-z", "2", "--batch-size", "4", "--no-write", *extra])
+        printed.append([line for line in capsys.readouterr().out.splitlines() if "Evaluation took" not in line])
+    assert printed[0] == printed[1] and any("| stand |" in line for line in printed[0])

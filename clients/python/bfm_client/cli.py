@@ -21,7 +21,8 @@ EXAMPLES = {
     "tracking": "bfm infer tracking --clip squat --out squat_z.npy",
     "rollout": "bfm rollout --reward walk --steps 400 --rrd walk.rrd && rerun walk.rrd\n"
     "bfm rollout --goal t_pose --steps 200 --jsonl frames.jsonl\nbfm rollout --clip squat --rrd squat.rrd\n"
-    "bfm rollout --z z.npy --score stand --init random --seed 1",
+    "bfm rollout --z z.npy --score stand --init random --seed 1\n"
+    'bfm rollout --tasks tasks.json --parallel 8   # [{"reward": "walk", "steps": 200, "seed": 0}, ...]',
     "bench": "bfm bench\nbfm bench --n 500 --batch 64",
 }
 EXAMPLES["infer"] = "\n".join(EXAMPLES[k].splitlines()[0] for k in ("reward", "goal", "tracking"))
@@ -99,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     rollout.add_argument("--rrd", metavar="FILE.rrd", help="save the server's rerun recording (open: rerun FILE.rrd)")
     rollout.add_argument("--jsonl", metavar="FILE.jsonl", help="save every frame and the summary as JSON Lines")
     rollout.add_argument("--quiet", action="store_true", help="no progress bar")
+    rollout.add_argument(
+        "--tasks",
+        metavar="FILE.json",
+        help="run many rollouts: a JSON list of tasks (keys: Client.rollout's arguments); one summary line each",
+    )
+    rollout.add_argument("--parallel", type=int, default=4, help="rollouts at once with --tasks (default 4)")
     bench = _parser("bench", sub, "latency of POST /act and WS /act/stream, JSON vs msgpack", [common])
     bench.add_argument("--n", type=int, default=200, help="calls per wire (default 200)")
     bench.add_argument("--batch", type=int, default=1, help="observation rows per call (default 1)")

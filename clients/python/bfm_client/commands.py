@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
 import contextlib
 import importlib.util
 import json
@@ -14,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from bfm_client import progress
+from bfm_client import many, progress
+from bfm_client.async_client import AsyncClient
 from bfm_client.client import Client
 from bfm_client.errors import BFMError
 from bfm_client.results import Frame
@@ -130,6 +132,8 @@ def infer(client: Client, args: argparse.Namespace) -> int:
 
 
 def rollout(client: Client, args: argparse.Namespace) -> int:
+    if args.tasks:
+        return rollout_tasks(args)
     if args.rrd and args.jsonl:
         raise SystemExit("bfm rollout: --rrd and --jsonl would run two different simulations: give one of them")
     named = args.init == "default" or args.init in client.model_info().inits  # the server's backend lists them
@@ -171,6 +175,35 @@ def rollout(client: Client, args: argparse.Namespace) -> int:
     if args.jsonl:
         print(f"wrote {args.jsonl}", file=sys.stderr)
     return 0 if summary.status == "done" else 1
+
+
+SINGLE_TASK_OPTIONS = ("reward", "reward_json", "goal", "clip", "z", "steps", "seed", "score", "rrd", "jsonl")
+
+
+def rollout_tasks(args: argparse.Namespace) -> int:
+    """`bfm rollout --tasks FILE --parallel K`: every task's summary as a JSON line, in the file's order."""
+    given = [f"--{name.replace('_', '-')}" for name in SINGLE_TASK_OPTIONS if getattr(args, name)]
+    if given:
+        raise SystemExit(f"bfm rollout: --tasks describes every rollout itself: drop {', '.join(given)}")
+    if args.parallel < 1:
+        raise SystemExit("bfm rollout: --parallel must be at least 1")
+    tasks = many.load_tasks(args.tasks)
+    steps = [task.get("steps") for task in tasks]
+    bar = progress.bar(sum(steps) if all(steps) else None, f"{len(tasks)} rollouts", disable=args.quiet)
+
+    async def main() -> list[many.TaskResult]:
+        async with AsyncClient(args.url, api_key=args.api_key, timeout=args.timeout) as client:
+            return await many.run_many(client, tasks, args.parallel, lambda index, frame: bar.update(1))
+
+    try:
+        results = asyncio.run(main())
+    finally:
+        bar.close()
+    for result in results:
+        print(json.dumps(result.to_json()))
+    failed = [r for r in results if r.error or r.summary.status != "done"]
+    print(f"{len(results) - len(failed)} of {len(results)} rollouts done", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def run(args: argparse.Namespace) -> int:

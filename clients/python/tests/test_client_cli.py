@@ -119,3 +119,16 @@ def test_api_key_flag(locked_server, capsys):
     url = ["--url", locked_server.url]
     assert cli.main(["info", *url]) == 1 and "401" in capsys.readouterr().err
     assert cli.main(["info", *url, "--api-key", locked_server.api_key]) == 0
+
+
+def test_rollout_tasks_file_is_checked(tmp_path, capsys):
+    url = ["--url", "http://127.0.0.1:9"]  # refused before anything is sent
+    file = tmp_path / "tasks.json"
+    file.write_text(json.dumps([{"reward": "walk", "stpes": 10}]))
+    assert cli.main(["rollout", "--tasks", str(file), *url]) == 1
+    assert "task 0: unknown keys ['stpes']" in capsys.readouterr().err
+    file.write_text(json.dumps({"reward": "walk"}))
+    assert cli.main(["rollout", "--tasks", str(file), *url]) == 1
+    assert "expected a JSON list of task objects" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="drop --goal"):
+        cli.main(["rollout", "--tasks", str(file), "--goal", "t_pose", *url])

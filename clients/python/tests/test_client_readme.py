@@ -65,6 +65,7 @@ def test_every_bfm_command_runs_as_printed(tiny_checkpoint, tmp_path):
                 pass
             assert time.monotonic() < deadline, "bfm serve did not become ready"
             time.sleep(0.2)
+        (tmp_path / "tasks.json").write_text(blocks("json")[0])  # the README's tasks.json
         for command in commands:
             done = subprocess.run(
                 ["bash", "-c", command], cwd=tmp_path, env=env, capture_output=True, check=False, text=True, timeout=120

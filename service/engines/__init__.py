@@ -1,0 +1,1 @@
+"""Ways to run the one FastAPI app of service.main other than uvicorn (Ray Serve); each imports its engine lazily."""

@@ -1,0 +1,88 @@
+"""Running the Ray Serve application from this process: `python -m service --engine ray`, and for tests and
+benchmarks a Serve proxy on the local Ray instance that deploys apps under route prefixes."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from ray import serve
+
+from service.engines.ray_serve import APP_NAME, application
+from service.settings import Settings
+from service.testing import RunningServer, free_port
+
+
+def run(settings: Settings) -> int:
+    """`python -m service --engine ray`: join `settings.ray_address` (or start Ray here), serve until interrupted."""
+    import ray
+
+    if settings.workers > 1:
+        print("bfm-serve: --workers is uvicorn's; with --engine ray, ask for --replicas", file=sys.stderr)
+        return 2
+    joined = settings.ray_address or os.environ.get("RAY_ADDRESS")  # None: ray.init starts a local instance
+    ray.init(address=settings.ray_address)  # replicas' logs (requests, errors) come to this console
+    needed, cpus = settings.replicas * settings.replica_cpus, ray.cluster_resources().get("CPU", 0.0)
+    if needed > cpus:  # Serve would wait for the missing CPUs forever (or for an autoscaler to add nodes)
+        print(
+            f"bfm-serve: {settings.replicas} replicas x {settings.replica_cpus} CPUs need {needed:g} CPUs, Ray has "
+            f"{cpus:g}" + (": lower --replicas or --replica-cpus" if joined is None else " now (waiting for more)"),
+            file=sys.stderr,
+        )
+        if joined is None:
+            ray.shutdown()
+            return 2
+    serve.start(http_options={"host": settings.host, "port": settings.port})
+    serve.run(application(settings, settings.replicas, settings.replica_cpus), name=APP_NAME, route_prefix="/")
+    print(
+        f"bfm-serve: serving on http://{settings.host}:{settings.port} "
+        f"({settings.replicas} Ray Serve replica(s), Ray at {ray.get_runtime_context().gcs_address})",
+        flush=True,
+    )
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        stop.wait()
+    finally:
+        # Leave a cluster we joined as we found it; a local Ray instance ends with this process.
+        serve.delete(APP_NAME)
+        if joined is None:
+            serve.shutdown()
+        ray.shutdown()
+    print("bfm-serve: stopped", file=sys.stderr)
+    return 0
+
+
+@dataclass
+class LocalServe:
+    """Ray Serve on a local Ray instance (tests, benchmarks): `serve_app` deploys apps on its one proxy."""
+
+    port: int
+
+    @contextlib.contextmanager
+    def serve_app(
+        self, settings: Settings, name: str, replicas: int = 1, replica_cpus: float = 0.25
+    ) -> Iterator[RunningServer]:
+        """Serve `settings` as application `name` under the route prefix `/name` until the block exits."""
+        serve.run(application(settings, replicas, replica_cpus), name=name, route_prefix=f"/{name}")
+        try:
+            yield RunningServer(f"http://127.0.0.1:{self.port}/{name}", settings, None)
+        finally:
+            serve.delete(name)
+
+
+@contextlib.contextmanager
+def local_serve(port: int | None = None) -> Iterator[LocalServe]:
+    """Serve's proxy on 127.0.0.1:`port` (default: a free one) of the Ray instance this process started."""
+    port = port or free_port()
+    serve.start(http_options={"host": "127.0.0.1", "port": port})
+    try:
+        yield LocalServe(port)
+    finally:
+        serve.shutdown()

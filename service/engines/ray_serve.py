@@ -1,0 +1,113 @@
+"""The service on Ray Serve: the app of `service.main.create_app` as N replicas behind Serve's proxy.
+
+Each replica builds the app itself (an ingress builder function, evaluated in the replica) and Serve runs its
+lifespan there, so every replica loads the checkpoint once and holds its own model, buffer cache and rollout
+pool. /act is batched by Serve's `@serve.batch` over the requests one replica receives. Serve's proxy spreads
+requests over the replicas and passes streams (JSON Lines, .rrd, the WebSocket) through as they are written.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+import numpy as np
+from fastapi import FastAPI
+from ray import serve
+from ray.serve import Application
+
+from service.deps import to_numpy
+from service.main import create_app
+from service.replica import process_name
+from service.settings import Settings
+from service.state import ServiceState
+
+APP_NAME = "bfm"
+DEPLOYMENT_NAME = "BFMService"
+# Serve's default (5) would refuse the sixth open stream or WebSocket and leave /act little to batch.
+MAX_ONGOING_REQUESTS = 256
+
+
+class ServeActBatcher:
+    """The /act batcher of a replica on Serve's own batching, with the interface of `service.batching.ActBatcher`.
+
+    A batch closes when the window (`act_batch_window_ms`) ends or it holds `act_max_batch_rows` rows; the
+    forward pass runs on the replica's act lane, so the event loop keeps accepting the next batch.
+    """
+
+    def __init__(self, state: ServiceState) -> None:
+        self._model = state.model
+        self._executor = state.act_lane
+        self._on_batch = state.metrics.record_batch
+        settings = state.settings
+        batching = serve.batch(
+            max_batch_size=max(settings.act_max_batch_rows, settings.max_batch),  # one request always fits
+            batch_wait_timeout_s=settings.act_batch_window_ms / 1e3,
+            batch_size_fn=lambda items: sum(len(obs) for obs, _ in items),
+        )
+        # One queue per flag: the stochastic policy draws noise for its whole pass.
+        self._queues = {mean: batching(self._forward_batch(mean)) for mean in (True, False)}
+
+    def start(self) -> None:
+        """Serve's queues start on their first call."""
+
+    async def stop(self) -> None:
+        """Serve's queues end with the replica."""
+
+    async def act(self, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
+        """Actions (n x action_dim) for obs (n x obs_dim) with z (1 or n rows), checked by the caller."""
+        return await self._queues[mean]((obs, z))
+
+    def _forward_batch(self, mean: bool):
+        async def forward(items: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+            loop = asyncio.get_running_loop()
+            actions = await loop.run_in_executor(self._executor, self._forward, items, mean)
+            splits = np.cumsum([len(obs) for obs, _ in items])[:-1]
+            self._on_batch(len(items), len(actions))
+            return np.split(actions, splits)
+
+        return forward
+
+    def _forward(self, items: list[tuple[np.ndarray, np.ndarray]], mean: bool) -> np.ndarray:
+        obs = np.concatenate([obs for obs, _ in items])
+        z = np.concatenate([np.broadcast_to(z, (len(obs_i), z.shape[1])) for obs_i, z in items])
+        return to_numpy(self._model.act(obs, z, mean=mean))
+
+
+def _settings_arguments(settings: Settings) -> dict[str, Any]:
+    """`settings` as plain values a replica rebuilds them from (the API key in clear: it must check it)."""
+    values = settings.model_dump(mode="json")
+    values["api_key"] = None if settings.api_key is None else settings.api_key.get_secret_value()
+    return values
+
+
+def deployment(settings: Settings, replicas: int = 1, replica_cpus: float = 1.0) -> serve.Deployment:
+    """The Serve deployment of the app for `settings`: `replicas` copies, each reserving `replica_cpus`."""
+    arguments = _settings_arguments(settings)
+
+    def build_app() -> FastAPI:  # runs in the replica
+        replica = f"{serve.get_replica_context().replica_id.unique_id}@{process_name()}"
+        return create_app(Settings(**arguments), replica=replica, make_batcher=ServeActBatcher)
+
+    return serve.deployment(
+        serve.ingress(build_app)(),
+        name=DEPLOYMENT_NAME,
+        num_replicas=replicas,
+        max_ongoing_requests=MAX_ONGOING_REQUESTS,
+        ray_actor_options={"num_cpus": replica_cpus},
+    )
+
+
+def application(settings: Settings, replicas: int = 1, replica_cpus: float = 1.0) -> Application:
+    return deployment(settings, replicas, replica_cpus).bind()
+
+
+def build_application(args: dict[str, Any]) -> Application:
+    """The application builder of `serve run` / `serve deploy` (deploy/ray/serve.yaml): `args` are Settings fields.
+
+    Replicas, CPUs and other deployment options come from the config's `deployments:` section.
+    """
+    unknown = sorted(set(args) - set(Settings.model_fields))
+    if unknown:
+        raise ValueError(f"unknown service settings {unknown}; allowed: {sorted(Settings.model_fields)}")
+    return application(Settings(**args))

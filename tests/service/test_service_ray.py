@@ -1,0 +1,163 @@
+"""Ray Serve specifics: the deploy configs build the app, two replicas share load and survive losing one, the CLI."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+import yaml
+from service_helpers import default_settings
+
+pytest.importorskip("ray", reason="needs the ray extra: pip install -e '.[ray]'")
+from ray.serve import Application
+from ray.serve.schema import ServeDeploySchema
+
+from service.engines import ray_serve
+from service.testing import free_port
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "ray"
+ACT = {"obs": [0.0] * 67, "z": [1.0] * 16}
+
+
+def _configs() -> tuple[dict, dict]:
+    serve_config = yaml.safe_load((DEPLOY / "serve.yaml").read_text())
+    manifest = yaml.safe_load((DEPLOY / "rayservice.yaml").read_text())
+    return serve_config, manifest
+
+
+def _builder(import_path: str):
+    module, attribute = import_path.split(":")
+    return getattr(__import__(module, fromlist=[attribute]), attribute)
+
+
+def test_serve_config_and_the_rayservice_manifest_build_the_same_application():
+    serve_config, manifest = _configs()
+    assert manifest["kind"] == "RayService" and manifest["apiVersion"].startswith("ray.io/")
+    embedded = yaml.safe_load(manifest["spec"]["serveConfigV2"])
+    for config in (serve_config, embedded):
+        ServeDeploySchema.model_validate(config)  # Serve's own schema of `serve deploy` / serveConfigV2
+    assert embedded["applications"] == serve_config["applications"]  # one config, two ways to deploy it
+    (spec,) = serve_config["applications"]
+    app = _builder(spec["import_path"])(spec["args"])
+    assert isinstance(app, Application)
+    assert [d["name"] for d in spec["deployments"]] == [ray_serve.DEPLOYMENT_NAME]
+
+
+def test_the_builder_refuses_unknown_settings():
+    with pytest.raises(ValueError, match=r"unknown service settings \['chekpoint'\].*'checkpoint'"):
+        ray_serve.build_application({"chekpoint": "x"})
+
+
+def test_the_application_built_from_the_config_serves(ray_serve, tiny_checkpoint):
+    from ray import serve
+
+    (spec,) = _configs()[0]["applications"]
+    serve.run(
+        _builder(spec["import_path"])({**spec["args"], "checkpoint": str(tiny_checkpoint)}),
+        name="config",
+        route_prefix="/config",
+    )
+    try:
+        answer = httpx.post(f"http://127.0.0.1:{ray_serve.port}/config/act", json=ACT, timeout=30)
+        assert answer.status_code == 200 and len(answer.json()["action"]) == 21
+    finally:
+        serve.delete("config")
+
+
+def _pid(replica: str) -> int:
+    return int(replica.rsplit(":", 1)[1])
+
+
+def test_two_replicas_share_the_load_and_survive_losing_one(ray_serve, tiny_checkpoint):
+    """Kill one replica's process under load: only requests in flight on it may fail; Serve starts another."""
+    clients, answers, stop = 4, [], threading.Event()
+    with ray_serve.serve_app(default_settings(tiny_checkpoint), "pair", replicas=2) as server:
+
+        def load() -> None:
+            with httpx.Client(base_url=server.url, timeout=30) as client:
+                while not stop.is_set():
+                    try:
+                        answer = client.post("/act", json=ACT)
+                        answers.append((time.monotonic(), answer.status_code, answer.headers.get("x-bfm-replica")))
+                    except httpx.TransportError:
+                        answers.append((time.monotonic(), 599, None))
+
+        threads = [threading.Thread(target=load) for _ in range(clients)]
+        for thread in threads:
+            thread.start()
+        try:
+            deadline = time.monotonic() + 30
+            while len({r for _, _, r in answers if r}) < 2 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            before = {r for _, _, r in answers if r}
+            assert len(before) == 2, f"only {before} answered"
+            victim = min(before)
+            killed_at = time.monotonic()
+            os.kill(_pid(victim), signal.SIGKILL)
+            deadline = killed_at + 90
+            while time.monotonic() < deadline:  # until Serve has replaced it and the new replica answers
+                replacement = {r for t, s, r in answers if t > killed_at and s == 200 and r} - before
+                if replacement:
+                    break
+                time.sleep(0.2)
+            time.sleep(1)
+        finally:
+            stop.set()
+            for thread in threads:
+                thread.join(timeout=60)
+    after_kill = [(s, r) for t, s, r in answers if t > killed_at]
+    failed = [s for s, _ in after_kill if s != 200]
+    assert replacement, "Serve did not replace the killed replica within 90 s"
+    assert len(failed) <= clients, f"{len(failed)} failures after the kill (at most {clients} were in flight)"
+    assert all(s >= 500 for s in failed)  # the failures are the lost in-flight requests, never a 4xx
+    survivor = (before - {victim}).pop()
+    assert sum(1 for s, r in after_kill if s == 200 and r == survivor) > 10  # the other kept serving throughout
+
+
+def test_python_m_service_engine_ray_serves_and_stops(tiny_checkpoint):
+    port = free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "BFM_CHECKPOINT": str(tiny_checkpoint)}
+    command = [
+        sys.executable,
+        "-m",
+        "service",
+        "--engine",
+        "ray",
+        "--replicas",
+        "1",
+        "--replica-cpus",
+        "0.25",
+        "--port",
+        str(port),
+    ]
+    with subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as process:
+        try:
+            lines = []
+            for line in process.stdout:
+                lines.append(line)
+                if "serving on" in line:
+                    break
+            assert f"serving on http://127.0.0.1:{port}" in lines[-1], "".join(lines[-20:])
+            answer = httpx.get(f"http://127.0.0.1:{port}/model", timeout=30)
+            assert answer.status_code == 200 and "@" in answer.headers["x-bfm-replica"]
+            process.send_signal(signal.SIGINT)
+            assert process.wait(timeout=60) == 0
+        finally:
+            if process.poll() is None:
+                process.kill()
+
+
+def test_engine_ray_refuses_more_cpus_than_a_local_ray_has(tiny_checkpoint):
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "BFM_CHECKPOINT": str(tiny_checkpoint)}
+    env.pop("RAY_ADDRESS", None)
+    command = [sys.executable, "-m", "service", "--engine", "ray", "--replicas", "64", "--replica-cpus", "64"]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=180, check=False)
+    assert done.returncode == 2, done.stdout[-2000:] + done.stderr[-2000:]
+    assert "need 4096 CPUs" in done.stderr and "lower --replicas or --replica-cpus" in done.stderr

@@ -21,15 +21,14 @@ from test_service_api import (  # noqa: F401 (collected here again)
     test_tracking_from_clip_qpos_and_obs,
     test_websocket_stream_json_and_msgpack,
 )
-from test_service_batching import test_concurrent_acts_are_batched_and_each_gets_its_own_answer  # noqa: F401
 from test_service_errors import (  # noqa: F401
-    test_api_key_protects_everything_but_health,
+    test_api_key_protects_every_route,
     test_bad_input_is_422_with_a_useful_message,
-    test_undecodable_bodies_are_400,
-    test_websocket_needs_the_api_key,
+    test_health_needs_no_key_and_the_key_opens_the_rest,
+    test_undecodable_bodies_are_refused_with_what_failed,
 )
 from test_service_rollout import (  # noqa: F401
-    test_rollout_in_msgpack_is_a_stream_of_messages,
+    test_rollout_in_msgpack_is_the_json_stream_as_messages,
     test_rollout_matches_the_same_loop_in_process,
     test_rollout_streams_the_requested_frames_and_a_summary,
     test_rrd_rollout_passes_rerun_verify,

@@ -8,17 +8,20 @@ import subprocess
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 import yaml
-from service_helpers import default_settings
+from service_helpers import default_settings, f32
 
 pytest.importorskip("ray", reason="needs the ray extra: pip install -e '.[ray]'")
 from ray.serve import Application
 from ray.serve.schema import ServeDeploySchema
 
+import model
 from service.engines import ray_serve
 from service.testing import free_port
 
@@ -161,3 +164,29 @@ def test_engine_ray_refuses_more_cpus_than_a_local_ray_has(tiny_checkpoint):
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=180, check=False)
     assert done.returncode == 2, done.stdout[-2000:] + done.stderr[-2000:]
     assert "need 4096 CPUs" in done.stderr and "lower --replicas or --replica-cpus" in done.stderr
+
+
+def test_concurrent_acts_on_one_replica_share_forward_passes(ray_serve, tiny_checkpoint):
+    """Serve's @serve.batch: calls that arrive within the window share passes, each gets its own rows back."""
+    bfm, callers = model.load(tiny_checkpoint), 8
+    obs = [f32(i + 1, 67, seed=i) for i in range(callers)]  # different row counts: the splits must line up
+    zs = [np.random.default_rng(i).standard_normal(16).astype(np.float32) for i in range(callers)]
+    settings = default_settings(tiny_checkpoint).model_copy(update={"act_batch_window_ms": 100.0})
+    counts = ("bfm_act_batch_requests_count", "bfm_act_batch_requests_sum")  # forward passes, requests
+    with ray_serve.serve_app(settings, "batching") as server, httpx.Client(base_url=server.url, timeout=60) as client:
+        before = [server.metric(name, client) for name in counts]
+        barrier = threading.Barrier(callers)
+
+        def call(i: int) -> np.ndarray:
+            with httpx.Client(base_url=server.url, timeout=60) as own:
+                barrier.wait()
+                answer = own.post("/act", json={"obs": obs[i].tolist(), "z": zs[i].tolist()})
+                return np.asarray(answer.json()["action"], np.float32)
+
+        with ThreadPoolExecutor(callers) as pool:
+            answers = list(pool.map(call, range(callers)))
+        after = [server.metric(name, client) for name in counts]
+    passes, requests = after[0] - before[0], after[1] - before[1]
+    for i in range(callers):
+        np.testing.assert_allclose(answers[i], bfm.act(obs[i], zs[i]).numpy(), atol=1e-6)
+    assert requests == callers and passes < callers, f"{callers} concurrent calls took {passes} forward passes"

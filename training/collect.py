@@ -1,6 +1,8 @@
 """Online data collection: a set of simulators stepped together, acting with pi(s, z) for sampled z.
 
-Each env holds its z for `z_resample_steps` steps, explores with smooth (AR(1)) Gaussian noise, and restarts
+Each env holds its z for `z_resample_steps` steps, explores with smooth (AR(1)) Gaussian noise of the std and
+clip the FB target and actor losses use (`actor_std`, `noise_clip`: the data then cover the actions F is asked
+about), and restarts
 from a mix of start states. An episode from `default` or `fall` ends once the head drops below
 `fall_head_height`, so falls do not flood the buffer with lying states; one from `random` (the suite's fallen
 reset, dropped from 1.5 m) runs its full length: it is the data for getting up.
@@ -53,7 +55,7 @@ class Collector:
         # By the kind of start, not the head's height at reset: a `random` start is dropped from 1.5 m.
         self.ends_on_fall[i] = init != "random"
         self.steps[i] = 0
-        self.noise[i] = 0.0
+        self.noise[i] = self.cfg.actor_std * self.rng.standard_normal(self.noise.shape[1])  # stationary from the start
         self.episodes += 1
 
     def step(self, policy, sample_z, buffer: ReplayBuffer) -> None:
@@ -66,10 +68,11 @@ class Collector:
             action = self.rng.uniform(-1, 1, size=self.noise.shape).astype(np.float32)
         else:
             rho = cfg.explore_smoothing
-            self.noise = rho * self.noise + np.sqrt(1 - rho**2) * cfg.explore_std * self.rng.standard_normal(
+            self.noise = rho * self.noise + np.sqrt(1 - rho**2) * cfg.actor_std * self.rng.standard_normal(
                 self.noise.shape, dtype=np.float32
             )
-            action = np.clip(policy(self.obs, self.z) + self.noise, -1.0, 1.0)
+            noise = np.clip(self.noise, -cfg.noise_clip, cfg.noise_clip)
+            action = np.clip(policy(self.obs, self.z) + noise, -1.0, 1.0)
         batch = {name: [] for name in ReplayBuffer.FIELDS}
         for i, env in enumerate(self.envs):
             try:

@@ -39,8 +39,9 @@ class TrainConfig:
     # FB updates
     batch_size: int = 256
     updates_per_env_step: int = 1  # updates after each batched step of all envs
-    warmup_steps: int = 5_000  # transitions collected before the first update
-    buffer_capacity: int = 500_000
+    warmup_steps: int = 5_000  # online transitions collected with random actions before the first update
+    buffer_capacity: int = 500_000  # online transitions (FIFO); the motions live in a store of their own
+    motion_batch_ratio: float = 0.1  # fraction of each FB batch drawn from the motions, so B keeps seeing them
     lr_f: float = 1e-4
     lr_b: float = 1e-4
     lr_actor: float = 1e-4
@@ -48,12 +49,13 @@ class TrainConfig:
     ortho_coef: float = 100.0
     q_loss_coef: float = 0.1
     target_tau: float = 0.01
-    actor_pessimism: float = 0.5
-    actor_std: float = 0.2  # policy smoothing noise in the FB target and actor losses
-    noise_clip: float = 0.3
+    actor_pessimism: float = 0.5  # the actor maximises mean - this x |Q1 - Q2| (the reference's 0.5)
+    fb_pessimism: float = 0.0  # the same on the FB and Q targets (the reference's humanoid recipe: none)
+    bound_target_f: bool = True  # target F rescaled to its reachable norm sqrt(d) / (1 - gamma); Q target clamped
+    actor_std: float = 0.2  # Gaussian action noise of collection and of the FB target and actor losses
+    noise_clip: float = 0.3  # ... clipped at this, so the data cover the actions the targets query
     # exploration and z sampling
-    explore_std: float = 0.05
-    explore_smoothing: float = 0.8  # AR(1) coefficient of the exploration noise: smooth, not jittery
+    explore_smoothing: float = 0.8  # AR(1) coefficient of the exploration noise (its std stays actor_std)
     z_resample_steps: int = 100
     goal_z_ratio: float = 0.2  # z = B(s) of buffer states
     motion_z_ratio: float = 0.3  # z = mean B over a window of a scripted motion
@@ -85,6 +87,16 @@ class TrainConfig:
         parser = argparse.ArgumentParser(prog="python -m training.train", description="Pre-train the humanoid BFM.")
         for f in dataclasses.fields(cls):
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            kind = json.loads if isinstance(default, dict) else type(default)
+            kind = (
+                json.loads if isinstance(default, dict) else _parse_bool if isinstance(default, bool) else type(default)
+            )
             parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=default, help=f"default: {default}")
         return cls(**vars(parser.parse_args(argv)))
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")

@@ -19,6 +19,35 @@ from model.networks import project
 from training.config import TrainConfig
 
 
+def pessimistic(preds: torch.Tensor, penalty: float) -> torch.Tensor:
+    """mean - penalty * (mean absolute difference between ensemble members) over dim 0 (P x ...).
+
+    With two members this is mean - penalty * |Q1 - Q2|, the reference FB-CPR's uncertainty (not the std).
+    """
+    p = preds.shape[0]
+    if p == 1:
+        return preds[0]
+    spread = (preds[:, None] - preds[None, :]).abs().sum((0, 1)) / (p * p - p)
+    return preds.mean(0) - penalty * spread
+
+
+def straight_through_clamp(x: torch.Tensor, low: float = -1.0, high: float = 1.0) -> torch.Tensor:
+    """The clamped value forward, the identity's gradient backward: a saturated action still learns."""
+    return x + (x.clamp(low, high) - x).detach()
+
+
+def f_norm_bound(cfg: TrainConfig) -> float:
+    """The largest reachable |F|: sum_t gamma^t |B(s_t)| with |B| = sqrt(d), so |F.z| <= d / (1 - gamma)."""
+    return cfg.z_dim**0.5 / (1.0 - cfg.discount)
+
+
+def bound_norm(f: torch.Tensor, bound: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """f rescaled along its last dim to norm at most `bound`, and the mask of the rows that were rescaled."""
+    norm = f.norm(dim=-1, keepdim=True)
+    over = norm > bound
+    return torch.where(over, f * (bound / norm.clamp(min=1e-12)), f), over.squeeze(-1)
+
+
 def model_config(cfg: TrainConfig, obs_dim: int, action_dim: int) -> ModelConfig:
     return ModelConfig(
         obs_dim=obs_dim,
@@ -87,17 +116,20 @@ class FBAgent:
 
     # -- pieces -----------------------------------------------------------------------------------------------
 
-    def normalize(self, obs: torch.Tensor, update_stats: bool = False) -> torch.Tensor:
-        norm = self.networks._obs_normalizer
+    def normalize(self, obs: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
-            if update_stats:
-                norm.train()(obs)
-            return norm.eval()(obs)
+            return self.networks._obs_normalizer.eval()(obs)
+
+    def update_normalizer(self, *batches: torch.Tensor) -> None:
+        """One running-statistics step over every batch given (the states of obs and of next_obs alike)."""
+        with torch.no_grad():
+            self.networks._obs_normalizer.train()(torch.cat(batches))
 
     def noisy_action(self, obs_n: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """pi(s, z) plus clipped Gaussian noise, the same noise the collector explores with, kept in [-1, 1]."""
         action = self.networks._actor(obs_n, z)
         noise = (self.cfg.actor_std * torch.randn_like(action)).clamp(-self.cfg.noise_clip, self.cfg.noise_clip)
-        return (action + noise).clamp(-1.0, 1.0)
+        return straight_through_clamp(action + noise)
 
     def motion_z(self, motions: MotionSet, index: torch.Tensor) -> torch.Tensor:
         """z of motion transitions: project(mean of B over the window of next observations ahead)."""
@@ -129,7 +161,8 @@ class FBAgent:
     def update(
         self, batch: dict[str, torch.Tensor], motions: MotionSet | None, rng: np.random.Generator
     ) -> dict[str, float]:
-        obs_n = self.normalize(batch["obs"], update_stats=True)  # N x obs
+        self.update_normalizer(batch["obs"], batch["next_obs"])
+        obs_n = self.normalize(batch["obs"])  # N x obs
         next_obs_n = self.normalize(batch["next_obs"])  # N x obs
         action = batch["action"]  # N x a
         z = self.sample_z(len(obs_n), batch["next_obs"].roll(1, 0), motions, rng)  # N x d
@@ -145,8 +178,12 @@ class FBAgent:
         with torch.no_grad():
             next_action = self.noisy_action(next_obs_n, z)  # N x a
             target_f = self.target_forward(next_obs_n, z, next_action)  # P x N x d
+            target_f_bounded = torch.zeros(())
+            if cfg.bound_target_f:
+                target_f, over = bound_norm(target_f, f_norm_bound(cfg))
+                target_f_bounded = over.float().mean()
             target_b = self.target_backward(next_obs_n)  # N x d
-            target_m = (target_f @ target_b.T).mean(0)  # N x N
+            target_m = pessimistic(target_f @ target_b.T, cfg.fb_pessimism)  # N x N
         f = self.networks._forward_map(obs_n, z, action)  # P x N x d
         b = self.networks._backward_map(next_obs_n)  # N x d
         m = f @ b.T  # P x N x N
@@ -164,7 +201,11 @@ class FBAgent:
             with torch.no_grad():
                 cov_b = b.T @ b / n  # d x d
                 implicit_reward = (b @ torch.linalg.inv(cov_b + 1e-6 * torch.eye(cfg.z_dim)) * z).sum(-1)  # N
-                target_q = implicit_reward + cfg.discount * (target_f * z).sum(-1).mean(0)  # N
+                next_q = pessimistic((target_f * z).sum(-1), cfg.fb_pessimism)  # N
+                target_q = implicit_reward + cfg.discount * next_q  # N
+                if cfg.bound_target_f:
+                    q_bound = cfg.z_dim / (1.0 - cfg.discount)
+                    target_q = target_q.clamp(-q_bound, q_bound)
             q = (f * z).sum(-1)  # P x N
             q_loss = 0.5 * f.shape[0] * F.mse_loss(q, target_q.expand_as(q))
             loss = loss + cfg.q_loss_coef * q_loss
@@ -174,6 +215,7 @@ class FBAgent:
             "fb_diag": fb_diag,
             "ortho_loss": ortho,
             "q_loss": q_loss,
+            "target_f_bounded": target_f_bounded,
         }
         return loss, {k: v.item() for k, v in metrics.items()}
 
@@ -188,7 +230,7 @@ class FBAgent:
         cfg = self.cfg
         action = self.noisy_action(obs_n, z)  # N x a
         q = (self.networks._forward_map(obs_n, z, action) * z).sum(-1)  # P x N
-        q_pessimistic = q.mean(0) - cfg.actor_pessimism * q.std(0)  # N
+        q_pessimistic = pessimistic(q, cfg.actor_pessimism)  # N
         # Scale-free: dividing by |Q| keeps bc_coef and anchor_coef meaningful as Q grows (as TD3+BC does).
         q_term = -q_pessimistic.mean() / q_pessimistic.abs().mean().detach().clamp(min=1e-6)
         anchor = self.networks._actor(obs_n, z).pow(2).mean()

@@ -95,7 +95,7 @@ class Run:
         self.collector = Collector(cfg, self.rng)
         env = self.collector.envs[0]
         self.agent = FBAgent(cfg, env.obs_dim, env.action_dim)
-        self.buffer = self.collector.new_buffer(cfg.buffer_capacity)
+        self.buffer = self.collector.new_buffer(cfg.buffer_capacity)  # online transitions only
         self.env_steps = 0
         self.wall_s = 0.0
         self.best_score = -np.inf
@@ -105,12 +105,15 @@ class Run:
             else []
         )
         self.motions = MotionSet.from_episodes(self.motion_episodes, cfg.seq_length) if self.motion_episodes else None
+        # A permanent store of the motion rows, beside the FIFO: they are never evicted (recorded afresh, and
+        # identically, from the seed on every start, so snapshots need not hold them).
+        self.motion_store = self.collector.new_buffer(max(1, len(self.motions or [])))
+        if self.motions is not None:
+            self.motion_store.add(**motion_transitions(self.motion_episodes, self.motions))
         self.warm_start_from: dict | None = None  # the source of --init-from and its own training
         if not self.resume():
             if cfg.init_from:
                 self.warm_start_from = self._warm_start()
-            if self.motions is not None:
-                self.buffer.add(**motion_transitions(self.motion_episodes, self.motions))
             (self.dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
     def _warm_start(self) -> dict:
@@ -130,21 +133,36 @@ class Run:
 
     # -- the loop -------------------------------------------------------------------------------------------------
 
+    def sample_batch(self, n: int, fields=("obs", "action", "next_obs")) -> dict[str, torch.Tensor]:
+        """n transitions: a `motion_batch_ratio` share from the motion store, the rest from the online FIFO."""
+        motion_n = round(n * self.cfg.motion_batch_ratio) if self.motion_store.size else 0
+        if self.buffer.size == 0:
+            motion_n = n
+        online = self.buffer.sample(n - motion_n, self.rng, fields) if n > motion_n else None
+        if motion_n == 0:
+            return online
+        motion = self.motion_store.sample(motion_n, self.rng, fields)
+        return motion if online is None else {k: torch.cat([online[k], motion[k]]) for k in fields}
+
     def sample_z(self, n: int) -> torch.Tensor:
-        if self.buffer.size == 0:  # nothing to take goals from yet; these z only label random-action steps
+        if self.buffer.size == 0 and self.motion_store.size == 0:  # no goals yet; these z only label random steps
             return torch.zeros(n, self.cfg.z_dim)
-        goal_obs = self.buffer.sample(n, self.rng, ("next_obs",))["next_obs"]
+        goal_obs = self.sample_batch(n, ("next_obs",))["next_obs"]
         return self.agent.sample_z(n, goal_obs, self.motions, self.rng)
+
+    def warm(self) -> bool:
+        """Past warm-up: enough online transitions (the motions do not count: they come before any step)."""
+        return self.buffer.size >= max(self.cfg.warmup_steps, 1)
 
     def step(self) -> dict[str, float] | None:
         cfg = self.cfg
-        warm = self.buffer.size >= cfg.warmup_steps
+        warm = self.warm()
         self.collector.step(self.agent.act if warm else None, self.sample_z, self.buffer)
         self.env_steps += cfg.num_envs
         metrics = None
         if warm:
             for _ in range(cfg.updates_per_env_step):
-                metrics = self.agent.update(self.buffer.sample(cfg.batch_size, self.rng), self.motions, self.rng)
+                metrics = self.agent.update(self.sample_batch(cfg.batch_size), self.motions, self.rng)
         return metrics
 
     def train(self) -> Path:
@@ -201,22 +219,34 @@ class Run:
                 "updates": self.agent.updates,
                 "env_steps": self.env_steps,
                 "wall_hours": round(self.wall_s / 3600, 3),
-                "dataset_size": self.buffer.size,
+                "dataset_size": self.buffer.size + self.motion_store.size,
                 "motion_transitions": len(self.motions or []),
                 "warm_start": self.warm_start_from,
             },
         }
         bfm = self.agent.to_bfm(metadata)
         model.save(bfm, folder)
-        index = self.rng.choice(self.buffer.size, size=min(cfg.buffer_export_size, self.buffer.size), replace=False)
-        arrays = self.buffer.arrays
+        # Online rows and motion rows alike, uniformly over both stores.
+        online, motion = self.buffer.size, self.motion_store.size
+        index = np.sort(
+            self.rng.choice(online + motion, size=min(cfg.buffer_export_size, online + motion), replace=False)
+        )
+        rows = {
+            k: np.concatenate(
+                [
+                    self.buffer.arrays[k][index[index < online]],
+                    self.motion_store.arrays[k][index[index >= online] - online],
+                ]
+            )
+            for k in ("next_qpos", "next_qvel", "ctrl", "action")
+        }
         model.save_inference_buffer(
             folder,
             {
-                "qpos": arrays["next_qpos"][index],
-                "qvel": arrays["next_qvel"][index],
-                "ctrl": arrays["ctrl"][index].astype(np.float16),
-                "action": arrays["action"][index].astype(np.float16),
+                "qpos": rows["next_qpos"],
+                "qvel": rows["next_qvel"],
+                "ctrl": rows["ctrl"].astype(np.float16),
+                "action": rows["action"].astype(np.float16),
             },
         )
         return folder

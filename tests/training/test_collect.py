@@ -33,3 +33,17 @@ def test_fallen_reset_episodes_run_their_full_length_on_the_floor():
 def test_a_start_that_topples_ends_at_the_fall():
     collector, _ = collect("fall", steps=120)  # tilted 15-45 degrees with random actions: down within 3 s
     assert collector.falls >= 2 and collector.episodes > 2
+
+
+def test_exploration_noise_is_the_noise_the_fb_targets_query():
+    # The FB target and the actor loss ask F about pi(s') + N(0, actor_std) clipped at noise_clip: collect that.
+    cfg = TrainConfig(num_envs=2, episode_length=400, init_mix={"default": 1.0}, actor_std=0.2, noise_clip=0.3)
+    collector = Collector(cfg, np.random.default_rng(0))
+    buffer = collector.new_buffer(10_000)
+    zero_policy = lambda obs, z: np.zeros((len(obs), collector.envs[0].action_dim), np.float32)
+    for _ in range(100):
+        collector.step(zero_policy, lambda n: torch.zeros(n, cfg.z_dim), buffer)
+    action = buffer.arrays["action"][: buffer.size]
+    assert np.abs(action).max() <= 0.3 + 1e-6
+    clipped_std = 0.2 * 0.88  # the std of N(0, 0.2^2) clipped at 1.5 sigma
+    assert abs(action.std() - clipped_std) < 0.03

@@ -41,7 +41,8 @@ def test_one_update_reduces_fb_loss_on_a_fixed_batch(tmp_path):
     agent = FBAgent(tiny(tmp_path, lr_f=1e-3, lr_b=1e-3, q_loss_coef=0.0), obs_dim=10, action_dim=4)
     obs, next_obs = torch.randn(64, 10), torch.randn(64, 10)
     action, z = torch.rand(64, 4) * 2 - 1, torch.nn.functional.normalize(torch.randn(64, 8), dim=1) * 8**0.5
-    obs_n, next_n = agent.normalize(obs, update_stats=True), agent.normalize(next_obs)
+    agent.update_normalizer(obs, next_obs)
+    obs_n, next_n = agent.normalize(obs), agent.normalize(next_obs)
     torch.manual_seed(1)  # the same policy noise in the target both times
     before, _ = agent.fb_loss(obs_n, action, next_n, z)
     torch.manual_seed(1)
@@ -141,3 +142,21 @@ def test_quick_evaluation_is_logged_and_keeps_the_best(tmp_path):
     evals = [line for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines() if '"eval"' in line]
     assert len(evals) == 1 and "standing/reward/zero_shot" in evals[0]
     assert model.load(tmp_path / "run" / "best").metadata["training"]["updates"] == 4
+
+
+def test_warm_up_collects_random_actions_before_any_update_even_with_the_motions_loaded(tmp_path):
+    run = Run(tiny(tmp_path, warmup_steps=6))  # 2 envs: three batched steps of random actions
+    assert len(run.motions) > 6  # the motions alone would satisfy a gate on the whole buffer
+    assert [run.step() is None for _ in range(3)] == [True, True, True] and run.agent.updates == 0
+    assert run.step() is not None and run.agent.updates == 1
+
+
+def test_motion_rows_survive_the_fifo_and_keep_a_share_of_every_batch(tmp_path):
+    run = Run(tiny(tmp_path, buffer_capacity=40, motion_batch_ratio=0.25, batch_size=32))
+    for _ in range(60):  # 120 online transitions through a ring of 40: every early row is overwritten
+        run.step()
+    motion_obs = run.motions.obs
+    batch = run.sample_batch(32)
+    is_motion = (batch["obs"][:, None, :] == motion_obs[None]).all(-1).any(-1)
+    assert is_motion.sum().item() == 8  # 0.25 of 32, from a store the FIFO never touches
+    assert run.buffer.size == 40 and run.motion_store.size == len(run.motions)

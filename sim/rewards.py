@@ -32,6 +32,12 @@ STAND_HEIGHT = 1.4  # m, head height above which standing is 1
 WALK_SPEED = 1.0  # m/s
 RUN_SPEED = 10.0  # m/s
 
+# Hands: the dm_control humanoid stands with them at 1.33 m (forearms forward); held arm actions of the default
+# `pd` backend (pd_scale 0.5) reach 0.90 to 1.40 m (1.49 m at pd_scale 1; the kinematic `arms_up` pose 1.75 m).
+# "High" is the top of that reach, with a margin narrow enough that the standing hold scores low (0.2).
+HANDS_HIGH = 1.4  # m
+ARM_MARGIN = 0.1  # m
+
 COMBINES = ("sum", "product", "min", "max", "geometric")
 # What each combine asks of its terms: the weights it takes ("finite" or "positive") and whether every term must
 # be >= 0 on every state (a power of a negative number is not real).
@@ -86,7 +92,7 @@ class MoveParams:
 
 @dataclasses.dataclass(frozen=True)
 class RaiseArmsParams:
-    left: str = "high"  # low (hand below 1.0 m), mid (1.2 to 1.5 m: shoulder height), high (above 1.7 m)
+    left: str = "high"  # low (hand below 1.0 m), mid (1.1 to 1.35 m), high (above 1.4 m: the arms' reach, see below)
     right: str = "high"
 
 
@@ -129,9 +135,9 @@ class HeightParams:
 
 @dataclasses.dataclass(frozen=True)
 class HandsHeightParams:
-    low: float = 1.7  # m
+    low: float = HANDS_HIGH  # m
     high: float | None = None  # m, None for no upper bound
-    margin: float = 0.3  # m
+    margin: float = ARM_MARGIN  # m
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,12 +166,12 @@ def _move(f: Features, p: MoveParams) -> np.ndarray:
     return stand * (5 * move * drift + 1) / 6
 
 
-_ARM_BOUNDS = {"low": (-INF, 1.0), "mid": (1.2, 1.5), "high": (1.7, INF)}
+_ARM_BOUNDS = {"low": (-INF, 1.0), "mid": (1.1, 1.35), "high": (HANDS_HIGH, INF)}
 
 
 def _raise_arms(f: Features, p: RaiseArmsParams) -> np.ndarray:
-    left = tolerance(f.left_hand_height, bounds=_ARM_BOUNDS[p.left], margin=0.3)
-    right = tolerance(f.right_hand_height, bounds=_ARM_BOUNDS[p.right], margin=0.3)
+    left = tolerance(f.left_hand_height, bounds=_ARM_BOUNDS[p.left], margin=ARM_MARGIN)
+    right = tolerance(f.right_hand_height, bounds=_ARM_BOUNDS[p.right], margin=ARM_MARGIN)
     return _standing(f) * _upright(f) * left * right
 
 
@@ -265,7 +271,7 @@ _LIBRARY: dict[str, _Entry] = {
         _raise_arms,
         RaiseArmsParams,
         "standing x upright x left x right: each hand's height in its band (low < 1.0 m, "
-        "mid 1.2-1.5 m, high > 1.7 m), margin 0.3 m.",
+        "mid 1.1-1.35 m, high > 1.4 m: the top of the arms' reach), margin 0.1 m.",
     ),
     "crouch": _Entry(_crouch, CrouchParams, "upright x head at head_height +/- 0.05 m x both feet near the floor."),
     "sit": _Entry(_sit, SitParams, "pelvis at or below pelvis_height x head at or above head_height x upright torso."),

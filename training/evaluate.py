@@ -9,7 +9,12 @@ One protocol for every method: the same start states (several episodes per seed,
 apart: `standing`, the default stand with small noise, and `fallen`, the suite's random reset), the same
 episode length, mean and std over episodes. Baselines: uniform random actions, zero action (under `pd` it
 holds the stand, so standing starts are easy to game), pi_z with random z (mean over the z) and the best of the
-random z picked after the fact (an oracle of what the latent space already does).
+random z, chosen on held-out seeds and reported on the others (the same K latents are rolled out on every seed;
+with one seed, on held-out episodes), so it is not biased upward by the choice.
+
+Behaviour follows the task: for each reward with a measurable quantity (head height for crouch / sit / lie_down,
+hand height for raise_arms, yaw rate for spin, COM speed for move / walk / run, upward COM velocity for jump), its
+per-episode mean under the reward's zero-shot z against the `stand` z and zero action.
 
 Everything is rolled out by one engine (`Engine.run`): a batch of environments stepped together with one
 batched actor call per step. The baselines do not depend on the reward, so they are rolled out once per start
@@ -44,6 +49,28 @@ UPRIGHT_HEAD_HEIGHT = 1.2  # m: `stand` also reports the fraction of steps with 
 RANDOM_Z = "random_z"
 RANDOM_Z_BEST = "random_z_best"
 ZERO_SHOT = ("zero_shot", "zero_shot_weighted")  # z from the buffer: plain and reward-weighted sums of B
+STAND_Z = "stand_z"  # the zero-shot z of `stand`: the behaviour table's reference
+
+# What each reward asks the body to change, as a per-step measure, and the direction the reward wants it.
+MEASURES = {
+    "head_height": lambda f: f.head_height,
+    "hand_height": lambda f: 0.5 * (f.left_hand_height + f.right_hand_height),
+    "yaw_rate": lambda f: f.yaw_rate,
+    "com_speed": lambda f: np.linalg.norm(f.com_vel[:, :2], axis=1),
+    "com_up": lambda f: np.maximum(f.com_vel[:, 2], 0.0),  # upward COM velocity (m/s), downward counts 0
+}
+TASK_MEASURES = {  # reward -> (measure, +1: the reward wants more of it than standing, -1: less)
+    "crouch": ("head_height", -1),
+    "sit": ("head_height", -1),
+    "lie_down": ("head_height", -1),
+    "raise_arms": ("hand_height", 1),
+    "hands_height": ("hand_height", 1),
+    "spin": ("yaw_rate", 1),
+    "move": ("com_speed", 1),
+    "walk": ("com_speed", 1),
+    "run": ("com_speed", 1),
+    "jump": ("com_up", 1),
+}
 
 
 @dataclass
@@ -99,6 +126,7 @@ class Trace:
     qvel: np.ndarray  # n x (T+1) x nv, float32
     reward: np.ndarray  # n x T x R, reward of the state reached by each step (0 after a simulation failure)
     head: np.ndarray  # n x T, head height after each step
+    measure: np.ndarray  # n x T x len(MEASURES), the behaviour measures of the state reached by each step
     failed: np.ndarray  # n, bool: the simulation became unstable and the episode stopped there
 
 
@@ -148,6 +176,7 @@ class Engine:
         qvel = np.zeros((n, steps + 1, env.nv), np.float32)
         reward = np.zeros((n, steps, len(rewards)), np.float32)
         head = np.zeros((n, steps), np.float32)
+        measure = np.zeros((n, steps, len(MEASURES)), np.float32)
         joined = concatenate_features(feats)
         qpos[:, 0], qvel[:, 0] = joined.qpos, joined.qvel
         for t in range(steps):
@@ -167,7 +196,9 @@ class Engine:
             qpos[:, t + 1], qvel[:, t + 1], head[:, t] = joined.qpos, joined.qvel, joined.head_height
             for j, r in enumerate(rewards):
                 reward[:, t, j] = np.where(alive, r(joined), 0.0)
-        return {"qpos": qpos, "qvel": qvel, "reward": reward, "head": head, "failed": ~alive}
+            for j, m in enumerate(MEASURES.values()):
+                measure[:, t, j] = m(joined)  # a failed episode keeps its last valid state
+        return {"qpos": qpos, "qvel": qvel, "reward": reward, "head": head, "measure": measure, "failed": ~alive}
 
 
 @functools.cache
@@ -189,19 +220,43 @@ def stats(values: np.ndarray, **extra: Any) -> dict[str, Any]:
     }
 
 
+def held_out_best(scores: np.ndarray, higher_is_better: bool) -> np.ndarray:
+    """seeds x episodes: for each episode, the latent chosen without it, by the mean score of the other seeds
+    (with one seed: of the seed's other episodes). scores: seeds x K x episodes, the same K latents on every seed."""
+    s, _, e = scores.shape
+    sign = 1.0 if higher_is_better else -1.0
+    if s > 1:
+        total = scores.sum(2)  # seeds x K
+        others = (total.sum(0, keepdims=True) - total) / ((s - 1) * e)  # seeds x K: every other seed
+        return np.broadcast_to((sign * others).argmax(1)[:, None], (s, e))
+    if e < 2:
+        raise ValueError("a held-out choice of the best random z needs at least two seeds or two episodes")
+    others = (scores.sum(2, keepdims=True) - scores) / (e - 1)  # 1 x K x e: every other episode
+    return (sign * others).argmax(1)
+
+
 def method_stats(direct: dict[str, np.ndarray], random_z: np.ndarray, higher_is_better: bool) -> dict[str, dict]:
-    """Stats per method from per-episode scores; random_z is seeds x K x episodes.
+    """Stats per method from per-episode scores; random_z is seeds x K x episodes (the same K z on every seed).
 
     `random_z` averages over the latents (per episode; `std_over_z` is the spread over every latent and episode);
-    `random_z_best` is, per seed, the latent with the best mean score over that seed's episodes, picked after
-    the fact, so it is never worse than the mean.
+    `random_z_best` scores each episode with the latent chosen on the other seeds (`held_out_best`): a fair
+    baseline, which may score below the mean where the best z of one seed is not the best of another.
     """
     out = {name: stats(v) for name, v in direct.items()}
     out[RANDOM_Z] = stats(random_z.mean(1), std_over_z=float(random_z.std()))
-    per_z = random_z.mean(2)  # seeds x K
-    best = per_z.argmax(1) if higher_is_better else per_z.argmin(1)
-    out[RANDOM_Z_BEST] = stats(random_z[np.arange(len(best)), best])
+    if can_hold_out(random_z):
+        out[RANDOM_Z_BEST] = stats(pick(random_z, held_out_best(random_z, higher_is_better)))
     return out
+
+
+def can_hold_out(scores: np.ndarray) -> bool:
+    """Whether seeds x K x episodes scores leave something to choose a latent on (two seeds or two episodes)."""
+    return scores.shape[0] > 1 or scores.shape[2] > 1
+
+
+def pick(values: np.ndarray, choice: np.ndarray) -> np.ndarray:
+    """values seeds x K x episodes, choice seeds x episodes (a latent index each): seeds x episodes."""
+    return np.take_along_axis(values, choice[:, None, :], axis=1)[:, 0]
 
 
 def goal_distances(qpos: np.ndarray, goal: np.ndarray) -> dict[str, np.ndarray]:
@@ -262,14 +317,14 @@ def start_states(env, start_set: str, config: EvalConfig, around=None) -> tuple[
     return np.stack([s[0] for s in states]), np.stack([s[1] for s in states])
 
 
+RANDOM_Z_SEED = 0  # one set of random latents for every seed and checkpoint (uniform on the sphere: model-free)
+
+
 def random_latents(bfm: model.BFM, config: EvalConfig, k: int) -> np.ndarray:
-    """seeds x k latents; the first k of a seed are the same whatever k is asked for (shared across sections)."""
-    return np.stack(
-        [
-            bfm.sample_z(config.random_z, generator=torch.Generator().manual_seed(seed)).numpy()[:k]
-            for seed in config.seeds
-        ]
-    )
+    """seeds x k latents, the same k on every seed (so the best can be chosen on some seeds and scored on
+    others); the first k are the same whatever k is asked for (shared across sections)."""
+    z = bfm.sample_z(config.random_z, generator=torch.Generator().manual_seed(RANDOM_Z_SEED)).numpy()[:k]
+    return np.broadcast_to(z, (len(config.seeds), *z.shape))
 
 
 def per_seed(x: np.ndarray, config: EvalConfig, k: int) -> np.ndarray:
@@ -384,8 +439,10 @@ def evaluate_start_set(
         direct = {v: upright(traces[f"{v}/stand"]) for v in ZERO_SHOT if f"{v}/stand" in traces}
         direct.update({name: upright(t) for name, t in baseline.items()})
         rz_up = upright(rz).reshape(s, k, config.episodes)
-        best = rz_returns[..., j].mean(2).argmax(1)  # the best-of latent is the one best at `stand`
-        out["stand_upright"] = method_stats(direct, rz_up, True) | {RANDOM_Z_BEST: stats(rz_up[np.arange(s), best])}
+        out["stand_upright"] = method_stats(direct, rz_up, True)
+        if can_hold_out(rz_up):  # the best-of latent is the one best at `stand`
+            out["stand_upright"][RANDOM_Z_BEST] = stats(pick(rz_up, held_out_best(rz_returns[..., j], True)))
+    out["behaviour"] = behaviour_table(traces, rewards)
     for name, goal in goals.items():
         per_method = {"zero_shot": goal_distances(traces[f"goal/{name}"].qpos, goal)}
         per_method.update({m: goal_distances(t.qpos, goal) for m, t in baseline.items()})
@@ -398,6 +455,30 @@ def evaluate_start_set(
             )
             for metric in rz_d
         }
+    return out
+
+
+def behaviour_table(traces: dict[str, Trace], rewards: dict[str, sim.Reward]) -> dict[str, Any]:
+    """Per reward with a task measure: its per-episode mean under the reward's zero-shot z, the `stand` z and
+    zero action, and whether the zero-shot z moves it the reward's way beyond the spread (|difference of the
+    means| above the larger std) against both."""
+    out: dict[str, Any] = {}
+    names = list(MEASURES)
+    for label, (measure, direction) in TASK_MEASURES.items():
+        if label not in rewards or f"zero_shot/{label}" not in traces or "zero_shot/stand" not in traces:
+            continue
+        j = names.index(measure)
+        cells = {
+            "zero_shot": stats(traces[f"zero_shot/{label}"].measure[:, :, j].mean(1)),
+            STAND_Z: stats(traces["zero_shot/stand"].measure[:, :, j].mean(1)),
+            "zero_action": stats(traces["zero_action"].measure[:, :, j].mean(1)),
+        }
+        follows = all(
+            direction * (cells["zero_shot"]["mean"] - cells[ref]["mean"])
+            > max(cells["zero_shot"]["std"], cells[ref]["std"])
+            for ref in (STAND_Z, "zero_action")
+        )
+        out[label] = {"measure": measure, "direction": direction, "follows": bool(follows), **cells}
     return out
 
 
@@ -543,6 +624,13 @@ def summarize(results: dict[str, Any]) -> dict[str, float]:
                 for r in rewards.values()
                 if variant in r
             )
+            out[f"{name}/wins_vs_best/{variant}"] = sum(
+                r[variant]["mean"] > r[RANDOM_Z_BEST]["mean"]
+                for r in rewards.values()
+                if variant in r and RANDOM_Z_BEST in r
+            )
+        if section.get("behaviour"):
+            out[f"{name}/behaviour_follows"] = sum(row["follows"] for row in section["behaviour"].values())
         for method in next(iter(section["goal"].values()), {}).get("joint_end", {}):
             out[f"{name}/goal_joint_end/{method}"] = float(
                 np.mean([g["joint_end"][method]["mean"] for g in section["goal"].values()])
@@ -594,8 +682,9 @@ def markdown(results: dict[str, Any]) -> str:
             f"start states for every method; episodes of {steps} steps ({steps * dt:.1f} s). Start sets: "
             f"**standing** (default stand, joint noise {p['qpos_noise']} rad, velocity noise {p['qvel_noise']}) and "
             f"**fallen** (the suite's random reset: joints uniform in range, random orientation, dropped from 1.5 m). "
-            f"Baselines: uniform random actions, zero action, pi_z with {p['random_z']} random z per seed (mean over "
-            f"z; and the best z picked after the fact, an oracle). Evaluation took {results['seconds']:.0f} s."
+            f"Baselines: uniform random actions, zero action, pi_z with {p['random_z']} random z, the same on every "
+            f"seed (mean over z; and the best z chosen on the other seeds, scored on each seed's own). Evaluation "
+            f"took {results['seconds']:.0f} s."
         ),
         "",
     ]
@@ -610,15 +699,25 @@ def markdown(results: dict[str, Any]) -> str:
             if f"{name}/wins/{v}" in summary
         ]
         if p["has_buffer"]:
+            beats_best = [
+                f"{v} on {summary[f'{name}/wins_vs_best/{v}']}"
+                for v in ZERO_SHOT
+                if f"{name}/wins_vs_best/{v}" in summary
+            ]
             lines += [
                 "Rewards where zero-shot beats random actions, zero action and random z (mean): "
                 + ", ".join(wins)
+                + "; where it beats the held-out best random z: "
+                + ", ".join(beats_best)
                 + ".",
                 "",
             ]
         if "stand_upright" in section:
             lines += [f"Fraction of steps with the head above {UPRIGHT_HEAD_HEIGHT} m, `stand`:", ""]
             lines += _table({"stand": section["stand_upright"]}, 2)
+        if section.get("behaviour"):
+            lines += [f"## Behaviour follows the task, {name} starts (per-episode mean of the measure)", ""]
+            lines += behaviour_markdown(section["behaviour"])
         for metric, title in (
             ("joint_end", "final joint-angle RMS (rad)"),
             ("joint_best", "best joint-angle RMS over the episode (rad)"),
@@ -644,6 +743,21 @@ def markdown(results: dict[str, Any]) -> str:
         lines += [f"## Tracking from the reference's first state: {title}", ""]
         lines += _table(_pool_rows(rows, "sim/", "simulator trajectories ({n}, pooled)"), 3)
     return "\n".join(lines)
+
+
+def behaviour_markdown(rows: dict[str, Any]) -> list[str]:
+    methods = ("zero_shot", STAND_Z, "zero_action")
+    lines = ["| reward | measure (wanted) | " + " | ".join(methods) + " | follows |", "|---" * (len(methods) + 3) + "|"]
+    for label, row in rows.items():
+        wanted = "more" if row["direction"] > 0 else "less"
+        cells = " | ".join(_cell(row[m], 2) for m in methods)
+        lines.append(f"| {label} | {row['measure']} ({wanted}) | {cells} | {'yes' if row['follows'] else 'no'} |")
+    follows = sum(row["follows"] for row in rows.values())
+    return lines + [
+        "",
+        f"Follows beyond the spread (against both the stand z and zero action): {follows} of {len(rows)}.",
+        "",
+    ]
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -7,7 +7,7 @@ import pytest
 
 import model
 import sim
-from training.evaluate import EvalConfig, evaluate, main, method_stats
+from training.evaluate import MEASURES, TASK_MEASURES, EvalConfig, evaluate, held_out_best, main, method_stats
 from training.synthetic import synthetic_checkpoint
 
 STEPS = 20
@@ -56,7 +56,6 @@ def test_every_library_reward_against_every_baseline(results):
             for s in cells.values():
                 assert s["n"] == episodes  # the same episodes for every method
                 assert min(s["values"]) >= 0 and max(s["values"]) <= STEPS
-            assert cells["random_z_best"]["mean"] >= cells["random_z"]["mean"] - 1e-9
         assert set(section["stand_upright"]) == methods
         assert all(0 <= s["mean"] <= 1 for s in section["stand_upright"].values())
 
@@ -76,7 +75,6 @@ def test_goals_and_tracking(results):
         assert set(metrics) == {"joint_end", "joint_best", "height_end", "height_best"}
         for method, s in metrics["joint_end"].items():
             assert s["mean"] >= metrics["joint_best"][method]["mean"] - 1e-6 >= -1e-6
-        assert metrics["joint_end"]["random_z_best"]["mean"] <= metrics["joint_end"]["random_z"]["mean"] + 1e-9
     tracking = results["tracking"]
     assert sum(name.startswith("sim/") for name in tracking) == CONFIG.tracking_trajectories
     for ref in tracking.values():
@@ -89,12 +87,46 @@ def test_deterministic_for_a_seed(checkpoint, results):
     assert again["start_sets"]["fallen"] == results["start_sets"]["fallen"]
 
 
-def test_method_stats_best_of_is_picked_after_the_fact():
-    rz = np.array([[[1.0, 3.0], [5.0, 5.0], [0.0, 2.0]]])  # 1 seed x 3 latents x 2 episodes
-    out = method_stats({"x": np.array([1.0, 2.0])}, rz, higher_is_better=True)
-    assert out["random_z_best"]["values"] == [5.0, 5.0]
-    assert out["random_z"]["values"] == pytest.approx([2.0, 10 / 3], abs=1e-4)
-    assert method_stats({}, rz, higher_is_better=False)["random_z_best"]["values"] == [0.0, 2.0]
+def test_the_best_random_z_is_chosen_on_held_out_seeds():
+    # z0 is best on seed 0 and worst on seed 1, z1 the reverse: chosen after the fact each would score 10.
+    rz = np.array([[[10.0, 10.0], [0.0, 0.0]], [[0.0, 0.0], [10.0, 10.0]]])  # 2 seeds x 2 latents x 2 episodes
+    out = method_stats({"x": np.array([1.0, 2.0, 3.0, 4.0])}, rz, higher_is_better=True)
+    assert out["random_z_best"]["values"] == [0.0, 0.0, 0.0, 0.0]  # seed 0 gets seed 1's pick, z1, and vice versa
+    assert out["random_z"]["values"] == [5.0, 5.0, 5.0, 5.0]
+    # Three seeds: seed 2's pick is the best mean over seeds 0 and 1.
+    three = np.array([[[3.0], [1.0]], [[3.0], [1.0]], [[0.0], [9.0]]])  # 3 seeds x 2 latents x 1 episode
+    assert held_out_best(three, True)[:, 0].tolist() == [1, 1, 0]
+    assert held_out_best(three, False)[:, 0].tolist() == [0, 0, 1]
+
+
+def test_with_one_seed_the_best_random_z_is_chosen_on_the_other_episodes():
+    rz = np.array([[[1.0, 3.0, 0.0], [5.0, 0.0, 5.0], [0.0, 2.0, 9.0]]])  # 1 seed x 3 latents x 3 episodes
+    # Episode 0: z chosen on episodes 1-2 (means 1.5, 2.5, 5.5) -> z2; episode 1: on 0 and 2 (0.5, 5, 4.5) -> z1;
+    # episode 2: on 0-1 (2, 2.5, 1) -> z1.
+    assert held_out_best(rz, True).tolist() == [[2, 1, 1]]
+    assert method_stats({}, rz, higher_is_better=True)["random_z_best"]["values"] == [0.0, 0.0, 5.0]
+    with pytest.raises(ValueError, match="two seeds or two episodes"):
+        held_out_best(rz[:, :, :1], True)
+
+
+def test_behaviour_table_measures_what_each_reward_asks_for(results, checkpoint):
+    for name, section in results["start_sets"].items():
+        table = section["behaviour"]
+        assert set(table) == set(TASK_MEASURES)
+        for label, row in table.items():
+            assert (row["measure"], row["direction"]) == TASK_MEASURES[label] and row["measure"] in MEASURES
+            for method in ("zero_shot", "stand_z", "zero_action"):
+                assert row[method]["n"] == len(CONFIG.seeds) * CONFIG.episodes
+            gap = lambda ref: row["direction"] * (row["zero_shot"]["mean"] - row[ref]["mean"])
+            spread = lambda ref: max(row["zero_shot"]["std"], row[ref]["std"])
+            assert row["follows"] == (gap("stand_z") > spread("stand_z") and gap("zero_action") > spread("zero_action"))
+        assert results["summary"][f"{name}/behaviour_follows"] == sum(r["follows"] for r in table.values())
+    # Zero action holds the stand: the head stays near the standing height, the hands where the stand holds them.
+    standing = results["start_sets"]["standing"]["behaviour"]
+    assert 1.35 < standing["crouch"]["zero_action"]["mean"] < 1.55
+    assert 1.2 < standing["raise_arms"]["zero_action"]["mean"] < 1.4
+    assert standing["move"]["zero_action"]["mean"] < 0.2
+    assert "Behaviour follows the task, fallen starts" in (checkpoint / "eval.md").read_text()
 
 
 def test_cli_quick(checkpoint, capsys):

@@ -42,7 +42,7 @@ def measure(rounds: int, calls: int) -> dict:
     cfg = TrainConfig(bc_coef=0.0, motion_z_ratio=0.0)  # the prior's BC batch adds the same to every variant
     collector = Collector(cfg, rng)
     buffer = _filled_buffer(cfg, collector)
-    env = collector.envs[0]
+    env = collector.env
     eager = FBAgent(cfg, env.obs_dim, env.action_dim)
     compiled = _compiled(FBAgent(cfg, env.obs_dim, env.action_dim))
     batch_256 = buffer.sample(256, rng)

@@ -10,6 +10,8 @@ from typing import Any
 
 from sim.humanoid import DEFAULT_PD_LEG_SCALE, DEFAULT_PD_SCALE
 
+ALIASES = {"num_envs": ("--envs",)}  # short flags of the command line
+
 
 @dataclass
 class TrainConfig:
@@ -20,11 +22,13 @@ class TrainConfig:
     total_updates: int = 200_000
     minutes: float = 0.0  # stop after this wall time (0: no limit); the run can be resumed
     torch_threads: int = 1  # one thread per run is the most updates per core on a small CPU
+    device: str = "cpu"  # where the networks train and act ("cuda" where a GPU is available)
     # simulator
     actuation: str = "pd"
     pd_scale: float = DEFAULT_PD_SCALE  # fraction of each arm joint's half range an action of 1 moves the target
     pd_leg_scale: float = DEFAULT_PD_LEG_SCALE  # the same for legs and abdomen (balance needs the smaller range)
-    num_envs: int = 16
+    num_envs: int = 16  # also --envs
+    workers: int = 0  # processes stepping the envs in parallel (0: in this process)
     episode_length: int = 300  # steps (40 Hz): 7.5 s
     init_mix: dict[str, float] = field(default_factory=lambda: {"default": 0.6, "random": 0.2, "fall": 0.2})
     fall_head_height: float = 0.8  # a `default` or `fall` start ends when the head drops below this (m)
@@ -90,7 +94,8 @@ class TrainConfig:
             kind = (
                 json.loads if isinstance(default, dict) else _parse_bool if isinstance(default, bool) else type(default)
             )
-            parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=default, help=f"default: {default}")
+            flags = [f"--{f.name.replace('_', '-')}", *ALIASES.get(f.name, ())]
+            parser.add_argument(*flags, dest=f.name, type=kind, default=default, help=f"default: {default}")
         return cls(**vars(parser.parse_args(argv)))
 
 

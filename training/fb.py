@@ -7,6 +7,7 @@ Shapes: N batch, P ensemble members, d z_dim. Targets are Polyak copies of F and
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,6 +96,10 @@ class MotionSet:
     def __len__(self) -> int:
         return len(self.obs)
 
+    def to(self, device: torch.device | str) -> MotionSet:
+        """A copy on `device` (the trainer's networks read it every update)."""
+        return MotionSet(*(getattr(self, f.name).to(device) for f in dataclasses.fields(self)))
+
 
 class FBAgent:
     """The networks being trained, their targets and optimisers, and one `update` per batch."""
@@ -102,7 +107,8 @@ class FBAgent:
     def __init__(self, cfg: TrainConfig, obs_dim: int, action_dim: int) -> None:
         self.cfg = cfg
         self.model_config = model_config(cfg, obs_dim, action_dim)
-        self.networks = FBNetworks(self.model_config)
+        self.device = torch.device(cfg.device)
+        self.networks = FBNetworks(self.model_config).to(self.device)
         self.target_backward = copy.deepcopy(self.networks._backward_map).requires_grad_(False)
         self.target_forward = copy.deepcopy(self.networks._forward_map).requires_grad_(False)
         self.fb_optimizer = torch.optim.Adam(
@@ -145,15 +151,15 @@ class FBAgent:
     ) -> torch.Tensor:
         """The training mix: B of buffer states, motion-window z, and uniform directions on the sphere."""
         cfg = self.cfg
-        z = project(torch.randn(n, cfg.z_dim))  # n x d
+        z = project(torch.randn(n, cfg.z_dim, device=self.device))  # n x d
         kind = rng.random(n)
-        goal = torch.from_numpy(kind < cfg.goal_z_ratio)
+        goal = torch.from_numpy(kind < cfg.goal_z_ratio).to(self.device)
         if goal.any():
-            z[goal] = project(self.networks._backward_map(self.normalize(goal_obs[goal])))
+            z[goal] = project(self.networks._backward_map(self.normalize(goal_obs.to(self.device)[goal])))
         motion = torch.from_numpy((kind >= cfg.goal_z_ratio) & (kind < cfg.goal_z_ratio + cfg.motion_z_ratio))
         if motions is not None and motion.any():
-            index = torch.from_numpy(rng.integers(0, len(motions), size=int(motion.sum())))
-            z[motion] = self.motion_z(motions, index)
+            index = torch.from_numpy(rng.integers(0, len(motions), size=int(motion.sum()))).to(self.device)
+            z[motion.to(self.device)] = self.motion_z(motions, index)
         return z
 
     # -- the update ---------------------------------------------------------------------------------------------
@@ -161,6 +167,7 @@ class FBAgent:
     def update(
         self, batch: dict[str, torch.Tensor], motions: MotionSet | None, rng: np.random.Generator
     ) -> dict[str, float]:
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
         self.update_normalizer(batch["obs"], batch["next_obs"])
         obs_n = self.normalize(batch["obs"])  # N x obs
         next_obs_n = self.normalize(batch["next_obs"])  # N x obs
@@ -178,7 +185,7 @@ class FBAgent:
         with torch.no_grad():
             next_action = self.noisy_action(next_obs_n, z)  # N x a
             target_f = self.target_forward(next_obs_n, z, next_action)  # P x N x d
-            target_f_bounded = torch.zeros(())
+            target_f_bounded = torch.zeros((), device=self.device)
             if cfg.bound_target_f:
                 target_f, over = bound_norm(target_f, f_norm_bound(cfg))
                 target_f_bounded = over.float().mean()
@@ -188,19 +195,21 @@ class FBAgent:
         b = self.networks._backward_map(next_obs_n)  # N x d
         m = f @ b.T  # P x N x N
         n = len(obs_n)
-        off_diagonal = 1.0 - torch.eye(n)  # N x N
+        off_diagonal = 1.0 - torch.eye(n, device=self.device)  # N x N
         diff = m - cfg.discount * target_m  # P x N x N
         fb_offdiag = 0.5 * (diff * off_diagonal).pow(2).sum() / off_diagonal.sum()
         fb_diag = -diff.diagonal(dim1=1, dim2=2).mean() * f.shape[0]
         cov = b @ b.T  # N x N
         ortho = 0.5 * (cov * off_diagonal).pow(2).sum() / off_diagonal.sum() - cov.diagonal().mean()
         loss = fb_offdiag + fb_diag + cfg.ortho_coef * ortho
-        q_loss = torch.zeros(())
+        q_loss = torch.zeros((), device=self.device)
         if cfg.q_loss_coef > 0:
             # Auxiliary TD on Q = F.z with the implicit reward B(s') Cov(B)^-1 z (as in the reference FB-CPR).
             with torch.no_grad():
                 cov_b = b.T @ b / n  # d x d
-                implicit_reward = (b @ torch.linalg.inv(cov_b + 1e-6 * torch.eye(cfg.z_dim)) * z).sum(-1)  # N
+                implicit_reward = (
+                    b @ torch.linalg.inv(cov_b + 1e-6 * torch.eye(cfg.z_dim, device=self.device)) * z
+                ).sum(-1)  # N
                 next_q = pessimistic((target_f * z).sum(-1), cfg.fb_pessimism)  # N
                 target_q = implicit_reward + cfg.discount * next_q  # N
                 if cfg.bound_target_f:
@@ -235,9 +244,9 @@ class FBAgent:
         q_term = -q_pessimistic.mean() / q_pessimistic.abs().mean().detach().clamp(min=1e-6)
         anchor = self.networks._actor(obs_n, z).pow(2).mean()
         loss = q_term + cfg.anchor_coef * anchor
-        bc = torch.zeros(())
+        bc = torch.zeros((), device=self.device)
         if motions is not None and cfg.bc_coef > 0:
-            index = torch.from_numpy(rng.integers(0, len(motions), size=cfg.bc_batch_size))
+            index = torch.from_numpy(rng.integers(0, len(motions), size=cfg.bc_batch_size)).to(self.device)
             with torch.no_grad():
                 z_motion = self.motion_z(motions, index)  # n x d
             predicted = self.networks._actor(self.normalize(motions.obs[index]), z_motion)  # n x a
@@ -262,11 +271,12 @@ class FBAgent:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, z: torch.Tensor) -> np.ndarray:
-        return self.networks._actor(self.normalize(torch.from_numpy(obs)), z).numpy()
+        obs_n = self.normalize(torch.from_numpy(obs).to(self.device))
+        return self.networks._actor(obs_n, z.to(self.device)).cpu().numpy()
 
     def to_bfm(self, metadata: dict) -> BFM:
         """A frozen copy for export: the inference model never shares tensors with training."""
-        return BFM(self.model_config, copy.deepcopy(self.networks), metadata)
+        return BFM(self.model_config, copy.deepcopy(self.networks).cpu(), metadata)
 
     def state_dict(self) -> dict:
         return {

@@ -93,7 +93,7 @@ class Run:
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.collector = Collector(cfg, self.rng)
-        env = self.collector.envs[0]
+        env = self.collector.env
         self.agent = FBAgent(cfg, env.obs_dim, env.action_dim)
         self.buffer = self.collector.new_buffer(cfg.buffer_capacity)  # online transitions only
         self.env_steps = 0
@@ -105,6 +105,7 @@ class Run:
             else []
         )
         self.motions = MotionSet.from_episodes(self.motion_episodes, cfg.seq_length) if self.motion_episodes else None
+        self.device_motions = self.motions.to(self.agent.device) if self.motions is not None else None
         # A permanent store of the motion rows, beside the FIFO: they are never evicted (recorded afresh, and
         # identically, from the seed on every start, so snapshots need not hold them).
         self.motion_store = self.collector.new_buffer(max(1, len(self.motions or [])))
@@ -148,7 +149,7 @@ class Run:
         if self.buffer.size == 0 and self.motion_store.size == 0:  # no goals yet; these z only label random steps
             return torch.zeros(n, self.cfg.z_dim)
         goal_obs = self.sample_batch(n, ("next_obs",))["next_obs"]
-        return self.agent.sample_z(n, goal_obs, self.motions, self.rng)
+        return self.agent.sample_z(n, goal_obs, self.device_motions, self.rng).cpu()
 
     def warm(self) -> bool:
         """Past warm-up: enough online transitions (the motions do not count: they come before any step)."""
@@ -162,7 +163,7 @@ class Run:
         metrics = None
         if warm:
             for _ in range(cfg.updates_per_env_step):
-                metrics = self.agent.update(self.sample_batch(cfg.batch_size), self.motions, self.rng)
+                metrics = self.agent.update(self.sample_batch(cfg.batch_size), self.device_motions, self.rng)
         return metrics
 
     def train(self) -> Path:
@@ -186,6 +187,7 @@ class Run:
             if cfg.minutes and self.wall_s > 60 * cfg.minutes:
                 break
         progress.close()
+        self.collector.close()
         self.snapshot()
         checkpoint = self.export(self.dir / "checkpoint")
         plot_log(self.dir / "log.jsonl", self.dir / "training.png")
@@ -209,7 +211,7 @@ class Run:
     def export(self, folder: Path) -> Path:
         """The current model as a checkpoint folder with metadata and an inference buffer."""
         cfg = self.cfg
-        env = self.collector.envs[0]
+        env = self.collector.env
         metadata = {
             "backend": env.spec(),
             "control_dt": env.control_dt,
@@ -284,7 +286,7 @@ class Run:
         file = self.dir / "snapshot.pt"
         if not file.is_file():
             return False
-        state = torch.load(file, weights_only=True)
+        state = torch.load(file, weights_only=True, map_location="cpu")
         self.agent.load_state_dict(state["agent"])
         self.buffer.load_state_dict({k: v.numpy() for k, v in state["buffer"].items()}, state["buffer_cursor"])
         self.env_steps, self.wall_s, self.best_score = state["env_steps"], state["wall_s"], state["best_score"]

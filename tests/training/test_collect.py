@@ -23,7 +23,7 @@ def test_fallen_reset_episodes_run_their_full_length_on_the_floor():
     assert collector.episodes == 2 and collector.falls == 0
     head = np.array(
         [
-            collector.envs[0].extract_features(q[None].astype(np.float64), v[None].astype(np.float64)).head_height[0]
+            collector.env.extract_features(q[None].astype(np.float64), v[None].astype(np.float64)).head_height[0]
             for q, v in zip(buffer.arrays["next_qpos"][-10:], buffer.arrays["next_qvel"][-10:], strict=True)
         ]
     )
@@ -40,10 +40,27 @@ def test_exploration_noise_is_the_noise_the_fb_targets_query():
     cfg = TrainConfig(num_envs=2, episode_length=400, init_mix={"default": 1.0}, actor_std=0.2, noise_clip=0.3)
     collector = Collector(cfg, np.random.default_rng(0))
     buffer = collector.new_buffer(10_000)
-    zero_policy = lambda obs, z: np.zeros((len(obs), collector.envs[0].action_dim), np.float32)
+    zero_policy = lambda obs, z: np.zeros((len(obs), collector.env.action_dim), np.float32)
     for _ in range(100):
         collector.step(zero_policy, lambda n: torch.zeros(n, cfg.z_dim), buffer)
     action = buffer.arrays["action"][: buffer.size]
     assert np.abs(action).max() <= 0.3 + 1e-6
     clipped_std = 0.2 * 0.88  # the std of N(0, 0.2^2) clipped at 1.5 sigma
     assert abs(action.std() - clipped_std) < 0.03
+
+
+def test_worker_processes_collect_exactly_what_one_process_does():
+    def run(workers: int) -> dict[str, np.ndarray]:
+        cfg = TrainConfig(num_envs=3, workers=workers, episode_length=15, init_mix={"default": 0.5, "random": 0.5})
+        collector = Collector(cfg, np.random.default_rng(3))
+        buffer = collector.new_buffer(1_000)
+        policy = lambda obs, z: np.tanh(obs[:, :21] * 0.1).astype(np.float32)  # state-dependent, deterministic
+        for t in range(40):
+            collector.step(None if t < 5 else policy, lambda n: torch.zeros(n, cfg.z_dim), buffer)
+        collector.close()
+        return {k: v[: buffer.size] for k, v in buffer.arrays.items()} | {"episodes": np.array(collector.episodes)}
+
+    local, parallel = run(0), run(2)
+    assert int(local["episodes"]) > 3  # episodes ended and restarted along the way
+    for name, values in local.items():
+        np.testing.assert_array_equal(parallel[name], values, err_msg=name)

@@ -160,3 +160,38 @@ def test_motion_rows_survive_the_fifo_and_keep_a_share_of_every_batch(tmp_path):
     is_motion = (batch["obs"][:, None, :] == motion_obs[None]).all(-1).any(-1)
     assert is_motion.sum().item() == 8  # 0.25 of 32, from a store the FIFO never touches
     assert run.buffer.size == 40 and run.motion_store.size == len(run.motions)
+
+
+def test_the_gpu_recipe_wires_its_options_and_trains_on_cpu(tmp_path):
+    from training.gpu_run import main, train_args
+
+    args = train_args("cuda", 8.5, "runs/gpu", "checkpoints/default", cores=16)
+    cfg = TrainConfig.from_args(args)
+    assert (cfg.device, cfg.num_envs, cfg.workers, cfg.batch_size) == ("cuda", 56, 14, 1024)
+    assert cfg.updates_per_env_step == 3 and cfg.init_from == "checkpoints/default"
+    # The same wiring on CPU, tiny: two worker processes, a few updates, a checkpoint that loads.
+    run_dir = tmp_path / "gpu"
+    tiny_options = [
+        "--z-dim=8",
+        "--hidden-dim=32",
+        "--b-hidden-dim=32",
+        "--batch-size=32",
+        "--bc-batch-size=16",
+        "--warmup-steps=0",
+        "--buffer-capacity=2000",
+        "--motion-episodes-per-script=1",
+        "--buffer-export-size=100",
+        "--total-updates=6",
+        "--eval-every=0",
+    ]
+    main(["--device=cpu", f"--run-dir={run_dir}", "--init-from=", "--cores=4", "--", *tiny_options])
+    bfm = model.load(run_dir / "checkpoint")
+    training = bfm.metadata["training"]
+    assert training["updates"] == 6 and training["config"]["workers"] == 2 and training["config"]["num_envs"] == 8
+
+
+def test_bool_options_parse_on_the_command_line():
+    assert TrainConfig.from_args(["--bound-target-f", "false"]).bound_target_f is False
+    assert TrainConfig.from_args(["--bound-target-f", "true"]).bound_target_f is True
+    with pytest.raises(SystemExit):
+        TrainConfig.from_args(["--bound-target-f", "maybe"])

@@ -7,20 +7,22 @@ import torch
 
 
 class ReplayBuffer:
-    """A ring of transitions: obs, action, next_obs, and the next physics state (for relabelling later)."""
+    """A ring of transitions: obs, action, next_obs, and the next physics state (for relabelling later); and the
+    z each was collected under where `dims` names a "z" (the discriminator's policy pairs)."""
 
     FIELDS = ("obs", "action", "next_obs", "next_qpos", "next_qvel", "ctrl")
 
     def __init__(self, capacity: int, dims: dict[str, int]) -> None:
         self.capacity = capacity
-        self.arrays = {name: np.zeros((capacity, dims[name]), np.float32) for name in self.FIELDS}
+        self.fields = tuple(name for name in (*self.FIELDS, "z") if name in dims)
+        self.arrays = {name: np.zeros((capacity, dims[name]), np.float32) for name in self.fields}
         self.size = 0
         self.cursor = 0
 
     def add(self, **batch: np.ndarray) -> None:
         n = len(batch["obs"])
         index = (self.cursor + np.arange(n)) % self.capacity
-        for name in self.FIELDS:
+        for name in self.fields:
             self.arrays[name][index] = batch[name]
         self.cursor = (self.cursor + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
@@ -35,6 +37,7 @@ class ReplayBuffer:
 
     def load_state_dict(self, state: dict[str, np.ndarray], cursor: int) -> None:
         size = len(state["obs"])
-        for name in self.FIELDS:
-            self.arrays[name][:size] = state[name]
+        for name in self.fields:
+            if name in state:  # a snapshot from before a field existed leaves it zero
+                self.arrays[name][:size] = state[name]
         self.size, self.cursor = size, cursor

@@ -133,20 +133,18 @@ class Collector:
         self.falls = 0
         self._reset(list(range(cfg.num_envs)))
 
-    def new_buffer(self, capacity: int) -> ReplayBuffer:
-        """An empty buffer with room for what `step` records from these envs."""
+    def new_buffer(self, capacity: int, with_z: bool = False) -> ReplayBuffer:
+        """An empty buffer with room for what `step` records from these envs (and each row's z, `with_z`)."""
         env = self.env
-        return ReplayBuffer(
-            capacity,
-            {
-                "obs": env.obs_dim,
-                "next_obs": env.obs_dim,
-                "action": env.action_dim,
-                "ctrl": env.nu,
-                "next_qpos": env.nq,
-                "next_qvel": env.nv,
-            },
-        )
+        dims = {
+            "obs": env.obs_dim,
+            "next_obs": env.obs_dim,
+            "action": env.action_dim,
+            "ctrl": env.nu,
+            "next_qpos": env.nq,
+            "next_qvel": env.nv,
+        }
+        return ReplayBuffer(capacity, dims | ({"z": self.cfg.z_dim} if with_z else {}))
 
     def _reset(self, indices: list[int]) -> None:
         if not indices:
@@ -179,7 +177,7 @@ class Collector:
             )
             noise = np.clip(self.noise, -cfg.noise_clip, cfg.noise_clip)
             action = np.clip(policy(self.obs, self.z) + noise, -1.0, 1.0)
-        batch = {name: [] for name in ReplayBuffer.FIELDS}
+        batch = {name: [] for name in buffer.fields}
         restart = []
         for i, result in enumerate(self.pool.step(action)):
             if result is None:
@@ -192,8 +190,10 @@ class Collector:
                 ("next_qpos", result.qpos),
                 ("next_qvel", result.qvel),
                 ("ctrl", result.ctrl),
+                ("z", self.z[i].numpy()),
             ):
-                batch[name].append(value)
+                if name in batch:
+                    batch[name].append(value)
             self.obs[i] = result.next_obs
             self.steps[i] += 1
             fell = self.ends_on_fall[i] and result.head_height < cfg.fall_head_height

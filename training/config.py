@@ -69,6 +69,16 @@ class TrainConfig:
     bc_coef: float = 1.0  # actor regression onto the motion actions for the motion's own z
     bc_batch_size: int = 128
     anchor_coef: float = 1.0  # pull on |a|^2: keeps the actor near the standing anchor, away from saturation
+    # FB-CPR's discriminator prior (off: the BC prior alone; training/discriminator.py)
+    discriminator: bool = False
+    disc_coef: float = 0.01  # the actor maximises Q_FB / |Q_FB| + this x Q_disc (the reference's reg_coeff, scaled)
+    disc_hidden_dim: int = 256
+    disc_hidden_layers: int = 2
+    lr_discriminator: float = 1e-5
+    lr_critic: float = 1e-4
+    disc_grad_penalty: float = 10.0
+    critic_pessimism: float = 0.5
+    critic_tau: float = 0.005
     # bookkeeping
     log_every: int = 200
     snapshot_minutes: float = 5.0

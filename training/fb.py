@@ -18,6 +18,7 @@ from model import BFM, FBNetworks, ModelConfig
 from model.config import ActorConfig, ArchiConfig, BackwardConfig, ForwardConfig
 from model.networks import project
 from training.config import TrainConfig
+from training.discriminator import DiscriminatorPrior
 
 
 def pessimistic(preds: torch.Tensor, penalty: float) -> torch.Tensor:
@@ -118,6 +119,7 @@ class FBAgent:
             ]
         )
         self.actor_optimizer = torch.optim.Adam(self.networks._actor.parameters(), lr=cfg.lr_actor)
+        self.prior = DiscriminatorPrior(cfg, obs_dim, action_dim, self.device) if cfg.discriminator else None
         self.updates = 0
 
     # -- pieces -----------------------------------------------------------------------------------------------
@@ -165,8 +167,14 @@ class FBAgent:
     # -- the update ---------------------------------------------------------------------------------------------
 
     def update(
-        self, batch: dict[str, torch.Tensor], motions: MotionSet | None, rng: np.random.Generator
+        self,
+        batch: dict[str, torch.Tensor],
+        motions: MotionSet | None,
+        rng: np.random.Generator,
+        policy_pairs: dict[str, torch.Tensor] | None = None,
     ) -> dict[str, float]:
+        """One update of every part; `policy_pairs` (online obs and the z they were collected under) feed the
+        discriminator, where there is one."""
         batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
         self.update_normalizer(batch["obs"], batch["next_obs"])
         obs_n = self.normalize(batch["obs"])  # N x obs
@@ -174,6 +182,8 @@ class FBAgent:
         action = batch["action"]  # N x a
         z = self.sample_z(len(obs_n), batch["next_obs"].roll(1, 0), motions, rng)  # N x d
         metrics = self._update_fb(obs_n, action, next_obs_n, z)
+        if self.prior is not None:
+            metrics |= self._update_prior(obs_n, action, next_obs_n, z, motions, policy_pairs, rng)
         metrics |= self._update_actor(obs_n, z, motions, rng)
         self._update_targets()
         self.updates += 1
@@ -235,6 +245,21 @@ class FBAgent:
         self.fb_optimizer.step()
         return metrics
 
+    def _update_prior(self, obs_n, action, next_obs_n, z, motions, policy_pairs, rng) -> dict[str, float]:
+        """The discriminator on (motion state, motion z) against (online state, its collection z), then its critic."""
+        if motions is None or policy_pairs is None:
+            raise ValueError("the discriminator needs the motions and the online (obs, z) pairs")
+        index = torch.from_numpy(rng.integers(0, len(motions), size=len(obs_n))).to(self.device)
+        with torch.no_grad():
+            prior_z = self.motion_z(motions, index)
+        policy_obs = self.normalize(policy_pairs["obs"].to(self.device))
+        metrics = self.prior.update_discriminator(
+            self.normalize(motions.obs[index]), prior_z, policy_obs, policy_pairs["z"].to(self.device)
+        )
+        with torch.no_grad():
+            next_action = self.noisy_action(next_obs_n, z)
+        return metrics | self.prior.update_critic(obs_n, action, next_obs_n, z, next_action, pessimistic)
+
     def _update_actor(self, obs_n, z, motions: MotionSet | None, rng) -> dict[str, float]:
         cfg = self.cfg
         action = self.noisy_action(obs_n, z)  # N x a
@@ -244,6 +269,10 @@ class FBAgent:
         q_term = -q_pessimistic.mean() / q_pessimistic.abs().mean().detach().clamp(min=1e-6)
         anchor = self.networks._actor(obs_n, z).pow(2).mean()
         loss = q_term + cfg.anchor_coef * anchor
+        q_disc = torch.zeros((), device=self.device)
+        if self.prior is not None:
+            q_disc = pessimistic(self.prior.critic(obs_n, z, action), cfg.actor_pessimism).mean()
+            loss = loss - cfg.disc_coef * q_disc
         bc = torch.zeros((), device=self.device)
         if motions is not None and cfg.bc_coef > 0:
             index = torch.from_numpy(rng.integers(0, len(motions), size=cfg.bc_batch_size)).to(self.device)
@@ -255,7 +284,12 @@ class FBAgent:
         self.actor_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.actor_optimizer.step()
-        return {"actor_q": q_pessimistic.mean().item(), "actor_anchor": anchor.item(), "actor_bc": bc.item()}
+        return {
+            "actor_q": q_pessimistic.mean().item(),
+            "actor_anchor": anchor.item(),
+            "actor_bc": bc.item(),
+            "actor_q_disc": q_disc.item(),
+        }
 
     @torch.no_grad()
     def _update_targets(self) -> None:
@@ -266,6 +300,8 @@ class FBAgent:
         ):
             for p, tp in zip(net.parameters(), target.parameters(), strict=True):
                 tp.lerp_(p, tau)
+        if self.prior is not None:
+            self.prior.update_target()
 
     # -- acting and export ----------------------------------------------------------------------------------------
 
@@ -286,6 +322,7 @@ class FBAgent:
             "fb_optimizer": self.fb_optimizer.state_dict(),
             "actor_optimizer": self.actor_optimizer.state_dict(),
             "updates": self.updates,
+            **({"prior": self.prior.state_dict()} if self.prior is not None else {}),
         }
 
     def warm_start(self, bfm: BFM) -> None:
@@ -300,6 +337,8 @@ class FBAgent:
         self.target_forward.load_state_dict(state["target_forward"])
         self.fb_optimizer.load_state_dict(state["fb_optimizer"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        if self.prior is not None and "prior" in state:  # a run that switches it on later starts it afresh
+            self.prior.load_state_dict(state["prior"])
         # The configured rates win over the snapshot's, so that a resumed (or forked) run can change them.
         for group, lr in zip(self.fb_optimizer.param_groups, (self.cfg.lr_f, self.cfg.lr_b), strict=True):
             group["lr"] = lr

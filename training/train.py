@@ -95,7 +95,7 @@ class Run:
         self.collector = Collector(cfg, self.rng)
         env = self.collector.env
         self.agent = FBAgent(cfg, env.obs_dim, env.action_dim)
-        self.buffer = self.collector.new_buffer(cfg.buffer_capacity)  # online transitions only
+        self.buffer = self.collector.new_buffer(cfg.buffer_capacity, with_z=cfg.discriminator)  # online rows only
         self.env_steps = 0
         self.wall_s = 0.0
         self.best_score = -np.inf
@@ -163,7 +163,10 @@ class Run:
         metrics = None
         if warm:
             for _ in range(cfg.updates_per_env_step):
-                metrics = self.agent.update(self.sample_batch(cfg.batch_size), self.device_motions, self.rng)
+                policy_pairs = self.buffer.sample(cfg.batch_size, self.rng, ("obs", "z")) if cfg.discriminator else None
+                metrics = self.agent.update(
+                    self.sample_batch(cfg.batch_size), self.device_motions, self.rng, policy_pairs=policy_pairs
+                )
         return metrics
 
     def train(self) -> Path:

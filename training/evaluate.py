@@ -59,6 +59,9 @@ MEASURES = {
     "com_speed": lambda f: np.linalg.norm(f.com_vel[:, :2], axis=1),
     "com_up": lambda f: np.maximum(f.com_vel[:, 2], 0.0),  # upward COM velocity (m/s), downward counts 0
 }
+# The smallest change of each measure that counts as a behaviour (below it, a difference is not one, however
+# small the spread of nearly deterministic episodes): 5 cm of head or hand height, 0.1 rad/s, 5 and 2 cm/s.
+MEASURE_RESOLUTION = {"head_height": 0.05, "hand_height": 0.05, "yaw_rate": 0.1, "com_speed": 0.05, "com_up": 0.02}
 TASK_MEASURES = {  # reward -> (measure, +1: the reward wants more of it than standing, -1: less)
     "crouch": ("head_height", -1),
     "sit": ("head_height", -1),
@@ -460,8 +463,8 @@ def evaluate_start_set(
 
 def behaviour_table(traces: dict[str, Trace], rewards: dict[str, sim.Reward]) -> dict[str, Any]:
     """Per reward with a task measure: its per-episode mean under the reward's zero-shot z, the `stand` z and
-    zero action, and whether the zero-shot z moves it the reward's way beyond the spread (|difference of the
-    means| above the larger std) against both."""
+    zero action, and whether the zero-shot z moves it the reward's way beyond the spread (the difference of the
+    means above the larger std and above the measure's resolution) against both."""
     out: dict[str, Any] = {}
     names = list(MEASURES)
     for label, (measure, direction) in TASK_MEASURES.items():
@@ -475,7 +478,7 @@ def behaviour_table(traces: dict[str, Trace], rewards: dict[str, sim.Reward]) ->
         }
         follows = all(
             direction * (cells["zero_shot"]["mean"] - cells[ref]["mean"])
-            > max(cells["zero_shot"]["std"], cells[ref]["std"])
+            > max(cells["zero_shot"]["std"], cells[ref]["std"], MEASURE_RESOLUTION[measure])
             for ref in (STAND_Z, "zero_action")
         )
         out[label] = {"measure": measure, "direction": direction, "follows": bool(follows), **cells}

@@ -7,7 +7,16 @@ import pytest
 
 import model
 import sim
-from training.evaluate import MEASURES, TASK_MEASURES, EvalConfig, evaluate, held_out_best, main, method_stats
+from training.evaluate import (
+    MEASURE_RESOLUTION,
+    MEASURES,
+    TASK_MEASURES,
+    EvalConfig,
+    evaluate,
+    held_out_best,
+    main,
+    method_stats,
+)
 from training.synthetic import synthetic_checkpoint
 
 STEPS = 20
@@ -109,6 +118,11 @@ def test_with_one_seed_the_best_random_z_is_chosen_on_the_other_episodes():
         held_out_best(rz[:, :, :1], True)
 
 
+def beyond_spread(row: dict, ref: str) -> bool:
+    gap = row["direction"] * (row["zero_shot"]["mean"] - row[ref]["mean"])
+    return gap > max(row["zero_shot"]["std"], row[ref]["std"], MEASURE_RESOLUTION[row["measure"]])
+
+
 def test_behaviour_table_measures_what_each_reward_asks_for(results, checkpoint):
     for name, section in results["start_sets"].items():
         table = section["behaviour"]
@@ -117,9 +131,7 @@ def test_behaviour_table_measures_what_each_reward_asks_for(results, checkpoint)
             assert (row["measure"], row["direction"]) == TASK_MEASURES[label] and row["measure"] in MEASURES
             for method in ("zero_shot", "stand_z", "zero_action"):
                 assert row[method]["n"] == len(CONFIG.seeds) * CONFIG.episodes
-            gap = lambda ref: row["direction"] * (row["zero_shot"]["mean"] - row[ref]["mean"])
-            spread = lambda ref: max(row["zero_shot"]["std"], row[ref]["std"])
-            assert row["follows"] == (gap("stand_z") > spread("stand_z") and gap("zero_action") > spread("zero_action"))
+            assert row["follows"] == (beyond_spread(row, "stand_z") and beyond_spread(row, "zero_action"))
         assert results["summary"][f"{name}/behaviour_follows"] == sum(r["follows"] for r in table.values())
     # Zero action holds the stand: the head stays near the standing height, the hands where the stand holds them.
     standing = results["start_sets"]["standing"]["behaviour"]

@@ -476,13 +476,22 @@ def behaviour_table(traces: dict[str, Trace], rewards: dict[str, sim.Reward]) ->
             STAND_Z: stats(traces["zero_shot/stand"].measure[:, :, j].mean(1)),
             "zero_action": stats(traces["zero_action"].measure[:, :, j].mean(1)),
         }
-        follows = all(
-            direction * (cells["zero_shot"]["mean"] - cells[ref]["mean"])
-            > max(cells["zero_shot"]["std"], cells[ref]["std"], MEASURE_RESOLUTION[measure])
-            for ref in (STAND_Z, "zero_action")
-        )
-        out[label] = {"measure": measure, "direction": direction, "follows": bool(follows), **cells}
+        out[label] = {
+            "measure": measure,
+            "direction": direction,
+            "follows": follows(cells, measure, direction),
+            **cells,
+        }
     return out
+
+
+def follows(cells: dict[str, dict], measure: str, direction: int) -> bool:
+    """The zero-shot z moves the measure the wanted way beyond the spread against the stand z and zero action."""
+    return all(
+        direction * (cells["zero_shot"]["mean"] - cells[ref]["mean"])
+        > max(cells["zero_shot"]["std"], cells[ref]["std"], MEASURE_RESOLUTION[measure])
+        for ref in (STAND_Z, "zero_action")
+    )
 
 
 def evaluate_tracking(engine: Engine, config: EvalConfig) -> dict[str, Any]:

@@ -12,6 +12,7 @@ in parallel; the policy is always one batched call here, so a GPU run keeps its 
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 from typing import NamedTuple
 
@@ -52,7 +53,7 @@ class LocalEnvs:
         return [self.envs[i].reset(seed=seed, init=init) for i, seed, init in requests]
 
     def step(self, actions: np.ndarray) -> list[StepResult | None]:
-        return [_step(env, a) for env, a in zip(self.envs, actions)]
+        return [_step(env, a) for env, a in zip(self.envs, actions, strict=True)]
 
     def close(self) -> None:
         pass
@@ -92,7 +93,7 @@ class ProcessEnvs:
     def reset(self, requests: list[tuple[int, int, str]]) -> list[np.ndarray]:
         share = np.searchsorted(self.bounds, [i for i, _, _ in requests], side="right") - 1
         for w, conn in enumerate(self.conns):
-            mine = [(i - self.bounds[w], s, init) for (i, s, init), k in zip(requests, share) if k == w]
+            mine = [(i - self.bounds[w], s, init) for (i, s, init), k in zip(requests, share, strict=True) if k == w]
             if mine:
                 conn.send(("reset", mine))
         answers = {w: iter(conn.recv()) for w, conn in enumerate(self.conns) if w in set(share.tolist())}
@@ -104,11 +105,9 @@ class ProcessEnvs:
         return [result for conn in self.conns for result in conn.recv()]
 
     def close(self) -> None:
-        for conn, proc in zip(self.conns, self.procs):
-            try:
+        for conn, proc in zip(self.conns, self.procs, strict=True):
+            with contextlib.suppress(BrokenPipeError, OSError):  # a worker that died has nothing to close
                 conn.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
             proc.join(timeout=5)
             if proc.is_alive():
                 proc.terminate()

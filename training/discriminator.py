@@ -108,7 +108,7 @@ class DiscriminatorPrior:
 
     @torch.no_grad()
     def update_target(self) -> None:
-        for p, tp in zip(self.critic.parameters(), self.target_critic.parameters()):
+        for p, tp in zip(self.critic.parameters(), self.target_critic.parameters(), strict=True):
             tp.lerp_(p, self.cfg.critic_tau)
 
     def state_dict(self) -> dict:

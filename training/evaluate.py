@@ -764,10 +764,15 @@ def behaviour_markdown(rows: dict[str, Any]) -> list[str]:
         wanted = "more" if row["direction"] > 0 else "less"
         cells = " | ".join(_cell(row[m], 2) for m in methods)
         lines.append(f"| {label} | {row['measure']} ({wanted}) | {cells} | {'yes' if row['follows'] else 'no'} |")
-    follows = sum(row["follows"] for row in rows.values())
-    return lines + [
+    count = sum(row["follows"] for row in rows.values())
+    floors = ", ".join(f"{k} {v}" for k, v in MEASURE_RESOLUTION.items())
+    return [
+        *lines,
         "",
-        f"Follows beyond the spread (against both the stand z and zero action): {follows} of {len(rows)}.",
+        (
+            f"Follows (the wanted way, beyond the larger std and the measure's resolution: {floors}), against both"
+            f" the stand z and zero action: {count} of {len(rows)}."
+        ),
         "",
     ]
 

@@ -40,7 +40,10 @@ def test_exploration_noise_is_the_noise_the_fb_targets_query():
     cfg = TrainConfig(num_envs=2, episode_length=400, init_mix={"default": 1.0}, actor_std=0.2, noise_clip=0.3)
     collector = Collector(cfg, np.random.default_rng(0))
     buffer = collector.new_buffer(10_000)
-    zero_policy = lambda obs, z: np.zeros((len(obs), collector.env.action_dim), np.float32)
+
+    def zero_policy(obs, z):
+        return np.zeros((len(obs), collector.env.action_dim), np.float32)
+
     for _ in range(100):
         collector.step(zero_policy, lambda n: torch.zeros(n, cfg.z_dim), buffer)
     action = buffer.arrays["action"][: buffer.size]
@@ -54,7 +57,10 @@ def test_worker_processes_collect_exactly_what_one_process_does():
         cfg = TrainConfig(num_envs=3, workers=workers, episode_length=15, init_mix={"default": 0.5, "random": 0.5})
         collector = Collector(cfg, np.random.default_rng(3))
         buffer = collector.new_buffer(1_000)
-        policy = lambda obs, z: np.tanh(obs[:, :21] * 0.1).astype(np.float32)  # state-dependent, deterministic
+
+        def policy(obs, z):  # state-dependent, deterministic
+            return np.tanh(obs[:, :21] * 0.1).astype(np.float32)
+
         for t in range(40):
             collector.step(None if t < 5 else policy, lambda n: torch.zeros(n, cfg.z_dim), buffer)
         collector.close()

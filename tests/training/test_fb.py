@@ -31,7 +31,7 @@ def test_the_actor_learns_where_its_noisy_action_saturates():
     params = list(a.networks._actor.parameters())
     got = torch.autograd.grad(noisy.sum(), params)
     want = torch.autograd.grad(a.networks._actor(obs, z).sum(), params)
-    for g, w in zip(got, want):
+    for g, w in zip(got, want, strict=True):
         torch.testing.assert_close(g, w)
 
 

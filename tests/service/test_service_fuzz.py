@@ -92,7 +92,7 @@ class Refusals:
             terms, bad = 0, False
             params = node.get("params") or {}
             if params.get("high") is not None and params["high"] < params.get(
-                "low", {"head_height": 1.4}.get(node["name"], 1.7)
+                "low", {"head_height": 1.4}.get(node["name"], sim.rewards.HandsHeightParams().low)
             ):
                 bad = True
             for term in node.get("terms", ()):

@@ -10,6 +10,8 @@ from typing import Any
 
 from sim.humanoid import DEFAULT_PD_LEG_SCALE, DEFAULT_PD_SCALE
 
+ALIASES = {"num_envs": ("--envs",)}  # short flags of the command line
+
 
 @dataclass
 class TrainConfig:
@@ -20,11 +22,13 @@ class TrainConfig:
     total_updates: int = 200_000
     minutes: float = 0.0  # stop after this wall time (0: no limit); the run can be resumed
     torch_threads: int = 1  # one thread per run is the most updates per core on a small CPU
+    device: str = "cpu"  # where the networks train and act ("cuda" where a GPU is available)
     # simulator
     actuation: str = "pd"
     pd_scale: float = DEFAULT_PD_SCALE  # fraction of each arm joint's half range an action of 1 moves the target
     pd_leg_scale: float = DEFAULT_PD_LEG_SCALE  # the same for legs and abdomen (balance needs the smaller range)
-    num_envs: int = 16
+    num_envs: int = 16  # also --envs
+    workers: int = 0  # processes stepping the envs in parallel (0: in this process)
     episode_length: int = 300  # steps (40 Hz): 7.5 s
     init_mix: dict[str, float] = field(default_factory=lambda: {"default": 0.6, "random": 0.2, "fall": 0.2})
     fall_head_height: float = 0.8  # a `default` or `fall` start ends when the head drops below this (m)
@@ -39,8 +43,9 @@ class TrainConfig:
     # FB updates
     batch_size: int = 256
     updates_per_env_step: int = 1  # updates after each batched step of all envs
-    warmup_steps: int = 5_000  # transitions collected before the first update
-    buffer_capacity: int = 500_000
+    warmup_steps: int = 5_000  # online transitions collected with random actions before the first update
+    buffer_capacity: int = 500_000  # online transitions (FIFO); the motions live in a store of their own
+    motion_batch_ratio: float = 0.1  # fraction of each FB batch drawn from the motions, so B keeps seeing them
     lr_f: float = 1e-4
     lr_b: float = 1e-4
     lr_actor: float = 1e-4
@@ -48,12 +53,13 @@ class TrainConfig:
     ortho_coef: float = 100.0
     q_loss_coef: float = 0.1
     target_tau: float = 0.01
-    actor_pessimism: float = 0.5
-    actor_std: float = 0.2  # policy smoothing noise in the FB target and actor losses
-    noise_clip: float = 0.3
+    actor_pessimism: float = 0.5  # the actor maximises mean - this x |Q1 - Q2| (the reference's 0.5)
+    fb_pessimism: float = 0.0  # the same on the FB and Q targets (the reference's humanoid recipe: none)
+    bound_target_f: bool = True  # target F rescaled to its reachable norm sqrt(d) / (1 - gamma); Q target clamped
+    actor_std: float = 0.2  # Gaussian action noise of collection and of the FB target and actor losses
+    noise_clip: float = 0.3  # ... clipped at this, so the data cover the actions the targets query
     # exploration and z sampling
-    explore_std: float = 0.05
-    explore_smoothing: float = 0.8  # AR(1) coefficient of the exploration noise: smooth, not jittery
+    explore_smoothing: float = 0.8  # AR(1) coefficient of the exploration noise (its std stays actor_std)
     z_resample_steps: int = 100
     goal_z_ratio: float = 0.2  # z = B(s) of buffer states
     motion_z_ratio: float = 0.3  # z = mean B over a window of a scripted motion
@@ -63,6 +69,16 @@ class TrainConfig:
     bc_coef: float = 1.0  # actor regression onto the motion actions for the motion's own z
     bc_batch_size: int = 128
     anchor_coef: float = 1.0  # pull on |a|^2: keeps the actor near the standing anchor, away from saturation
+    # FB-CPR's discriminator prior (off: the BC prior alone; training/discriminator.py)
+    discriminator: bool = False
+    disc_coef: float = 0.01  # the actor maximises Q_FB / |Q_FB| + this x Q_disc (the reference's reg_coeff, scaled)
+    disc_hidden_dim: int = 256
+    disc_hidden_layers: int = 2
+    lr_discriminator: float = 1e-5
+    lr_critic: float = 1e-4
+    disc_grad_penalty: float = 10.0
+    critic_pessimism: float = 0.5
+    critic_tau: float = 0.005
     # bookkeeping
     log_every: int = 200
     snapshot_minutes: float = 5.0
@@ -85,6 +101,17 @@ class TrainConfig:
         parser = argparse.ArgumentParser(prog="python -m training.train", description="Pre-train the humanoid BFM.")
         for f in dataclasses.fields(cls):
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            kind = json.loads if isinstance(default, dict) else type(default)
-            parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=default, help=f"default: {default}")
+            kind = (
+                json.loads if isinstance(default, dict) else _parse_bool if isinstance(default, bool) else type(default)
+            )
+            flags = [f"--{f.name.replace('_', '-')}", *ALIASES.get(f.name, ())]
+            parser.add_argument(*flags, dest=f.name, type=kind, default=default, help=f"default: {default}")
         return cls(**vars(parser.parse_args(argv)))
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")

@@ -2,6 +2,7 @@
 
 import numpy as np
 import torch
+from training_helpers import tiny
 
 from training.config import TrainConfig
 from training.discriminator import DiscriminatorPrior
@@ -41,30 +42,13 @@ def test_the_discriminator_tells_prior_pairs_from_policy_pairs():
 
 
 def test_a_run_with_the_discriminator_trains_it_and_resumes_it(tmp_path):
-    options = {
-        "run_dir": str(tmp_path / "run"),
-        "num_envs": 2,
-        "z_dim": 8,
-        "hidden_dim": 32,
-        "b_hidden_dim": 32,
-        "disc_hidden_dim": 32,
-        "batch_size": 32,
-        "bc_batch_size": 16,
-        "warmup_steps": 0,
-        "buffer_capacity": 2_000,
-        "motion_episodes_per_script": 1,
-        "buffer_export_size": 100,
-        "eval_every": 0,
-        "log_every": 5,
-        "snapshot_minutes": 1e9,
-        "discriminator": True,
-    }
-    run = Run(TrainConfig(**options, total_updates=6))
+    options = {"disc_hidden_dim": 32, "buffer_capacity": 2_000, "buffer_export_size": 100, "discriminator": True}
+    run = Run(tiny(tmp_path, **options, total_updates=6))
     run.train()
     # The online rows carry the z they were collected under (the discriminator's policy pairs).
     assert "z" in run.buffer.fields and np.abs(run.buffer.arrays["z"][: run.buffer.size]).sum() > 0
     logged = [line for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines() if "disc_prior_loss" in line]
     assert logged and "actor_q_disc" in logged[-1] and "critic_loss" in logged[-1]
     weights = {k: v.clone() for k, v in run.agent.prior.critic.state_dict().items()}
-    resumed = Run(TrainConfig(**options, total_updates=8))
+    resumed = Run(tiny(tmp_path, **options, total_updates=8))
     assert all(torch.equal(resumed.agent.prior.critic.state_dict()[k], v) for k, v in weights.items())

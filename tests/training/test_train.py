@@ -6,6 +6,7 @@ import httpx
 import numpy as np
 import pytest
 import torch
+from training_helpers import tiny
 
 import model
 from service.settings import Settings
@@ -13,27 +14,6 @@ from service.testing import free_port, serve_in_thread
 from training.config import TrainConfig
 from training.fb import FBAgent
 from training.train import Run
-
-
-def tiny(tmp_path, **overrides) -> TrainConfig:
-    options = {
-        "run_dir": str(tmp_path / "run"),
-        "num_envs": 2,
-        "z_dim": 8,
-        "hidden_dim": 32,
-        "b_hidden_dim": 32,
-        "batch_size": 32,
-        "bc_batch_size": 16,
-        "warmup_steps": 0,
-        "buffer_capacity": 5_000,
-        "motion_episodes_per_script": 1,
-        "buffer_export_size": 200,
-        "eval_every": 0,
-        "log_every": 5,
-        "snapshot_minutes": 1e9,
-        "total_updates": 20,
-    }
-    return TrainConfig(**(options | overrides))
 
 
 def test_one_update_reduces_fb_loss_on_a_fixed_batch(tmp_path):

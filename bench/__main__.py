@@ -9,22 +9,15 @@ bench/results.md, bench/results.json and bench/latency_vs_concurrency.png.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-from pathlib import Path
 
-from bench import report, suite
+from bench import cli, report, suite
 from bench.server import ROOT
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--checkpoint", type=Path, default=ROOT / "checkpoints" / "default", help="checkpoint folder")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench", help="folder of the results (default bench/)")
-    parser.add_argument("--quick", action="store_true", help="few calls (a smoke test, ~30 s): not figures to quote")
+    parser = cli.parser("python -m bench", __doc__, "few calls (a smoke test, ~30 s): not figures to quote")
     parser.add_argument("--only", help=f"comma-separated sections to measure, of: {', '.join(suite.TITLES)}")
     args = parser.parse_args(argv)
     only = None if args.only is None else set(args.only.split(","))

@@ -10,7 +10,6 @@ what it scales to on a cluster.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -23,7 +22,7 @@ import httpx
 import torch
 
 import model
-from bench import report
+from bench import cli, report
 from bench.rollout_bench import _served_jsonl
 from bench.server import ROOT, Server
 from bench.service_bench import act_load
@@ -181,12 +180,7 @@ def markdown(results: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m bench.ray_bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--checkpoint", type=Path, default=ROOT / "checkpoints" / "default", help="checkpoint folder")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench", help="folder of the results (default bench/)")
-    parser.add_argument("--quick", action="store_true", help="a smoke run (~1 min): not figures to quote")
+    parser = cli.parser("python -m bench.ray_bench", __doc__, "a smoke run (~1 min): not figures to quote")
     args = parser.parse_args(argv)
     import ray
 

@@ -22,7 +22,7 @@ def as_batch(value: object, name: str, dim: int | None, device: torch.device, nd
         raise ValueError(f"{name}: expected last dimension {dim}, got shape {tuple(tensor.shape)}")
     if tensor.shape[0] == 0:
         raise ValueError(f"{name}: expected at least one row, got shape {tuple(tensor.shape)}")
-    if not torch.isfinite(tensor).all():
+    if not all_finite(tensor):
         raise ValueError(f"{name}: contains NaN or infinite values")
     return tensor.to(device)
 
@@ -34,9 +34,22 @@ def as_rewards(value: object, n: int, device: torch.device) -> torch.Tensor:
         tensor = tensor[:, 0]
     if tensor.shape != (n,):
         raise ValueError(f"reward: expected shape ({n},) or ({n}, 1) to match next_obs, got {tuple(tensor.shape)}")
-    if not torch.isfinite(tensor).all():
+    if not all_finite(tensor):
         raise ValueError("reward: contains NaN or infinite values")
     return tensor.to(device)
+
+
+_ELEMENTWISE_CHECK_MAX = 1 << 16
+
+
+def all_finite(tensor: torch.Tensor) -> bool:
+    """No NaN or infinity in `tensor` (non-empty). `isfinite` allocates a flag per element: on a large buffer's
+    embeddings (500k x 256) one `aminmax` pass, where a NaN or infinity shows in the min or max, is about 10x
+    faster; on small inputs (an /act observation) `isfinite` has the lower fixed cost."""
+    if tensor.numel() <= _ELEMENTWISE_CHECK_MAX:
+        return bool(torch.isfinite(tensor).all())
+    low, high = torch.aminmax(tensor)
+    return bool(torch.isfinite(low) & torch.isfinite(high))
 
 
 def _as_tensor(value: object, name: str) -> torch.Tensor:

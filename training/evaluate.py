@@ -786,6 +786,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+")
     parser.add_argument("--random-z", type=int, help="random latents per seed for the baselines")
     parser.add_argument("--rewards", nargs="+", help="library reward names (default: all)")
+    parser.add_argument("--goal-states", type=int, help="buffer states held out as goals")
+    parser.add_argument("--tracking-trajectories", type=int, help="simulator trajectories tracked besides the clips")
+    parser.add_argument("--tracking-length", type=int, help="frames tracked per clip or trajectory, at most")
+    parser.add_argument("--tracking-random-z", type=int, help="random latents per seed for the tracking baseline")
     parser.add_argument("--batch-size", type=int, help="environments stepped together")
     parser.add_argument("--no-write", action="store_true", help="print the tables, write nothing")
     parser.add_argument(
@@ -804,6 +808,10 @@ def main(argv: list[str] | None = None) -> None:
         "seeds": tuple(args.seeds) if args.seeds else None,
         "batch_size": args.batch_size,
         "rewards": tuple(args.rewards) if args.rewards else None,
+        "goal_states": args.goal_states,
+        "tracking_trajectories": args.tracking_trajectories,
+        "tracking_length": args.tracking_length,
+        "tracking_random_z": args.tracking_random_z,
     }
     overrides = {k: v for k, v in given.items() if v is not None}
     overrides["write"] = not args.no_write

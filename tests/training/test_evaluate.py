@@ -162,6 +162,20 @@ def test_cli_quick(checkpoint, capsys):
     assert "| stand |" in out and "| walk |" in out
 
 
+def test_cli_flags_set_the_protocol(checkpoint, monkeypatch):
+    """Every protocol flag reaches the config the evaluation runs (a stub records it: the run is tested above)."""
+    import training.evaluate
+
+    seen = []
+    monkeypatch.setattr(training.evaluate, "evaluate", lambda folder, config, engine: seen.append(config) or {})
+    monkeypatch.setattr(training.evaluate, "markdown", lambda results: "")
+    flags = {"goal_states": 3, "tracking_trajectories": 5, "tracking_length": 7, "tracking_random_z": 9}
+    argv = [f"--{name.replace('_', '-')}={value}" for name, value in flags.items()]
+    main([str(checkpoint), "--episodes", "2", "--seeds", "4", "5", *argv, "--no-write"])
+    assert {name: getattr(seen[0], name) for name in flags} == flags
+    assert (seen[0].episodes, seen[0].seeds, seen[0].write) == (2, (4, 5), False)
+
+
 def test_on_ray_the_numbers_equal_the_local_run(checkpoint, ray_local, capsys):
     """The same tiny protocol, its episodes on two Ray actors: every number equal; the CLI's --ray too."""
     from training.distributed import ray_engine

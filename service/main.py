@@ -14,6 +14,7 @@ from service.errors import CatchAllMiddleware, install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
 from service.openapi import facts, specialise
 from service.replica import ReplicaHeaderMiddleware, process_name
+from service.rollout_pool import ProcessWorker, RolloutWorker, WorkerCommand
 from service.routers import act, docs, health, home, infer, model, playground, rollout
 from service.schemas import ErrorResponse
 from service.security import APIKeyMiddleware, BodyLimitMiddleware
@@ -44,19 +45,22 @@ def create_app(
     *,
     replica: str | None = None,
     make_batcher: Callable[[ServiceState], Batcher] | None = None,
+    make_rollout_worker: Callable[[WorkerCommand], RolloutWorker] = ProcessWorker,
 ) -> FastAPI:
     """The app for `settings` (default: from the environment); `preloaded` skips loading in the lifespan.
 
     `replica` names this process in `X-BFM-Replica` (default host:pid); `make_batcher` replaces the /act
-    micro-batcher by another with its interface (Ray Serve's batching, see service/engines/ray_serve.py).
+    micro-batcher by another with its interface (Ray Serve's batching, see service/engines/ray_serve.py), and
+    `make_rollout_worker` the rollout worker processes (Ray actors: service/engines/ray_rollouts.py).
     """
     settings = settings or get_settings()
-    metrics = Metrics()
+    replica = replica or process_name()
+    metrics = Metrics(replica)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         checkpoint = preloaded or await asyncio.to_thread(load_checkpoint, settings)
-        state = ServiceState(settings, checkpoint, metrics, make_batcher)
+        state = ServiceState(settings, checkpoint, metrics, make_batcher, make_rollout_worker)
         await state.start()  # includes loading the rollout worker processes
         app.state.service = state
         app.openapi_schema = None  # the next /openapi.json is this model's
@@ -99,5 +103,5 @@ def create_app(
         app.add_middleware(APIKeyMiddleware, api_key=settings.api_key.get_secret_value())
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
-    app.add_middleware(ReplicaHeaderMiddleware, name=replica or process_name())  # outermost: on every answer
+    app.add_middleware(ReplicaHeaderMiddleware, name=replica)  # outermost: on every answer
     return app

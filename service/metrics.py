@@ -1,19 +1,41 @@
-"""Prometheus metrics (a registry per app, so several apps in one process never collide) and their middleware."""
+"""Prometheus metrics (a registry per app, so several apps in one process never collide) and their middleware.
+
+Every series carries `replica` (the `X-BFM-Replica` name): behind a load balancer or Serve's proxy, /metrics
+answers from whichever replica took the request, and a scrape says which one that was.
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.metrics_core import Metric
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60)
 BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 4096, 16384)
 
 
+class _Labelled:
+    """A registry's families with one more label on every sample, for rendering."""
+
+    def __init__(self, registry: CollectorRegistry, name: str, value: str) -> None:
+        self.registry, self.name, self.value = registry, name, value
+
+    def collect(self) -> Iterator[Metric]:
+        for family in self.registry.collect():
+            labelled = Metric(family.name, family.documentation, family.type, family.unit)
+            labelled.samples = [
+                sample._replace(labels={**sample.labels, self.name: self.value}) for sample in family.samples
+            ]
+            yield labelled
+
+
 class Metrics:
-    def __init__(self) -> None:
+    def __init__(self, replica: str) -> None:
         self.registry = CollectorRegistry()
+        self._rendered = _Labelled(self.registry, "replica", replica)
         r = self.registry
         self.requests = Counter(
             "bfm_requests_total", "HTTP requests by route and status", ["route", "method", "status"], registry=r
@@ -32,6 +54,11 @@ class Metrics:
             "bfm_act_batch_requests", "requests per /act forward pass", buckets=BATCH_BUCKETS, registry=r
         )
         self.rollouts_in_flight = Gauge("bfm_rollouts_in_flight", "rollouts being simulated", registry=r)
+        self.rollout_workers_alive = Gauge(
+            "bfm_rollout_workers_alive",
+            "rollout workers not known dead (a dead one is replaced when next needed)",
+            registry=r,
+        )
         self.rollouts = Counter("bfm_rollouts_total", "rollouts by outcome", ["status"], registry=r)
         self.steps = Counter("bfm_sim_steps_total", "control steps simulated", registry=r)
         self.ws_frames = Counter("bfm_ws_frames_total", "WebSocket /act/stream frames answered", registry=r)
@@ -45,7 +72,7 @@ class Metrics:
             self.z_cache.labels(result)
 
     def render(self) -> tuple[bytes, str]:
-        return generate_latest(self.registry), CONTENT_TYPE_LATEST
+        return generate_latest(self._rendered), CONTENT_TYPE_LATEST
 
     def record_batch(self, requests: int, rows: int) -> None:
         self.batch_requests.observe(requests)

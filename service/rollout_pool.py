@@ -1,12 +1,14 @@
-"""The server's side of the rollout workers: a bounded pool of processes, back-pressure and cancellation.
+"""The server's side of the rollout workers: a bounded pool, back-pressure and cancellation, over any worker.
 
-Each worker is a process of its own (service/rollout_worker.py) with its own model and simulator, loaded
-once when the pool starts (the lifespan waits for them), so that rollouts run beside each other and beside
-the event loop without sharing its GIL. The pool never queues: when every worker is busy a new rollout is
-refused at once (503 + Retry-After). A job's one reader task (`_pump`) reads the worker's messages into a
-small queue, so a slow client slows the worker down (the socket fills) rather than growing memory.
-`abandon()` (the client went away) sends CANCEL and discards what still comes; the worker is free again only
-once it answered END. A worker that dies is replaced by a fresh one when next needed.
+A worker has its own model and simulator, loaded once when the pool starts (the lifespan waits for them), so
+that rollouts run beside each other and beside the event loop without sharing its GIL: a process of its own
+under uvicorn (`ProcessWorker`, service/rollout_worker.py over a socket pair), a Ray actor under Ray Serve
+(service/engines/ray_rollouts.py); both run the same `rollout_worker.Worker` and speak the same messages.
+The pool never queues: when every worker is busy a new rollout is refused at once (503 + Retry-After). A
+job's one reader task (`_pump`) reads the worker's messages into a small queue, so a slow client slows the
+worker down rather than growing memory. `abandon()` (the client went away) sends CANCEL and discards what
+still comes; the worker is free again only once it answered END. A worker that dies is replaced by a fresh
+one when next needed.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ import os
 import socket
 import subprocess
 import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 from bfm_client import codec
 
@@ -56,11 +59,34 @@ class WorkerStartError(Exception):
     """A rollout worker could not load; the message says why."""
 
 
-class _WorkerGone(Exception):
-    pass
+class WorkerGone(Exception):
+    """The worker died, or could not load; the message says what happened."""
 
 
-class _Process:
+class RolloutWorker(Protocol):
+    """What the pool needs of a worker: load, exchange rollout_worker's messages, tell whether it lives, stop."""
+
+    name: str  # in X-BFM-Rollout-Worker: which worker ran a rollout
+    pid: int | None  # its process, where it is on this machine and known (tests kill it)
+    dead: bool
+
+    async def ready(self) -> None:
+        """Wait until it has loaded (shared by concurrent callers); WorkerGone if it cannot."""
+
+    def send(self, kind: bytes, payload: bytes = b"") -> None:
+        """JOB or CANCEL, without waiting."""
+
+    async def receive(self) -> tuple[bytes, bytes]:
+        """Its next message (kind, payload); WorkerGone once it has died."""
+
+    def alive(self) -> bool:
+        """False once it is known dead: the pool then starts another in its place."""
+
+    async def stop(self) -> None:
+        """End it, politely first."""
+
+
+class ProcessWorker:
     """One worker process and the server's end of its socket. A replacement for a dead one loads when its
     first job needs it."""
 
@@ -75,6 +101,8 @@ class _Process:
             argv, pass_fds=[theirs.fileno()], env={**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
         )
         theirs.close()
+        self.pid = self.process.pid
+        self.name = f"{socket.gethostname()}:{self.pid}"
         self._socket = ours
         self._streams: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
         self._ready: asyncio.Task | None = None
@@ -84,9 +112,9 @@ class _Process:
         self._streams = await asyncio.open_unix_connection(sock=self._socket)
         kind, payload = await self.receive()
         if kind == FAILED:
-            raise _WorkerGone(f"the rollout worker could not start: {payload.decode(errors='replace')}")
+            raise WorkerGone(f"the rollout worker could not start: {payload.decode(errors='replace')}")
         if kind != READY:
-            raise _WorkerGone(f"the rollout worker sent {kind!r} before it was ready")
+            raise WorkerGone(f"the rollout worker sent {kind!r} before it was ready")
 
     async def ready(self) -> None:
         """Wait until the worker has loaded (the first call starts the wait, later ones share it)."""
@@ -94,9 +122,9 @@ class _Process:
             self._ready = asyncio.create_task(self._connect())
         try:
             await asyncio.shield(self._ready)
-        except (_WorkerGone, OSError, asyncio.IncompleteReadError) as error:
+        except (WorkerGone, OSError, asyncio.IncompleteReadError) as error:
             self.dead = True
-            raise _WorkerGone(str(error) or "the rollout worker exited") from None
+            raise WorkerGone(str(error) or "the rollout worker exited") from None
 
     async def receive(self) -> tuple[bytes, bytes]:
         reader = self._streams[0]
@@ -105,7 +133,10 @@ class _Process:
             return kind, await reader.readexactly(length) if length else b""
         except (asyncio.IncompleteReadError, OSError):
             self.dead = True
-            raise _WorkerGone("the rollout worker exited") from None
+            raise WorkerGone("the rollout worker exited") from None
+
+    def alive(self) -> bool:
+        return not self.dead and self.process.poll() is None
 
     def send(self, kind: bytes, payload: bytes = b"") -> None:
         if self._streams is not None and not self._streams[1].is_closing():
@@ -134,7 +165,7 @@ class _Process:
 class RolloutJob:
     """One rollout on one worker: its bytes as they come (`chunks`) or its outcome (`outcome`)."""
 
-    def __init__(self, pool: RolloutPool, worker: _Process, plan: RolloutPlan, transport: str) -> None:
+    def __init__(self, pool: RolloutPool, worker: RolloutWorker, plan: RolloutPlan, transport: str) -> None:
         self._pool = pool
         self._worker = worker
         self._queue: asyncio.Queue[bytes | None] = asyncio.Queue(QUEUED_WRITES)
@@ -144,6 +175,10 @@ class RolloutJob:
         self._job = codec.packb({"plan": plan.to_message(), "transport": transport})
         self._transport = transport
         self._pump_task = asyncio.create_task(self._pump(), name="rollout-pump")
+
+    @property
+    def worker_name(self) -> str:
+        return self._worker.name
 
     async def _pump(self) -> None:
         try:
@@ -169,8 +204,8 @@ class RolloutJob:
                     await self._put(payload)
                 elif kind == END:
                     return codec.unpackb(payload)
-        except _WorkerGone as error:
-            log.error("rollout worker %s: %s", self._worker.process.pid, error)
+        except WorkerGone as error:
+            log.error("rollout worker %s: %s", self._worker.name, error)
             summary = summary_message(ended_summary("error", f"internal error: {error}"))
             if self._transport != "rrd":  # the stream still ends with a summary line
                 await self._put(encode_line(summary, self._transport == "msgpack"))
@@ -219,33 +254,40 @@ class RolloutJob:
 
 
 class RolloutPool:
-    def __init__(self, size: int, command: WorkerCommand, metrics: Metrics, retry_after_s: int = 1) -> None:
+    """`size` workers, each made by `spawn()` (at the start, and in place of a dead one)."""
+
+    def __init__(self, size: int, spawn: Callable[[], RolloutWorker], metrics: Metrics, retry_after_s: int = 1) -> None:
         self.size = size
-        self.command = command
+        self.spawn = spawn
         self.metrics = metrics
         self.retry_after_s = retry_after_s
-        self._idle: list[_Process] = []
+        self._idle: list[RolloutWorker] = []
         self._jobs: set[RolloutJob] = set()
         self._closing = False
         self._stopping: set[asyncio.Task] = set()  # dead workers being reaped
         self.loop: asyncio.AbstractEventLoop | None = None  # the one the workers' sockets belong to
+        metrics.rollout_workers_alive.set_function(lambda: sum(worker.alive() for worker in self.workers()))
 
     @property
     def in_flight(self) -> int:
         return len(self._jobs)
 
+    def workers(self) -> list[RolloutWorker]:
+        """Every worker, busy and idle."""
+        return [*self._idle, *(job._worker for job in self._jobs)]
+
     def worker_pids(self) -> list[int]:
-        """The worker processes' ids, busy and idle (for the load test's resource checks)."""
-        return sorted(worker.process.pid for worker in [*self._idle, *(job._worker for job in self._jobs)])
+        """The worker processes' ids where known (for the load test's resource checks)."""
+        return sorted(worker.pid for worker in self.workers() if worker.pid is not None)
 
     async def start(self) -> None:
         """Start every worker process and wait until each has loaded (in parallel): the server is ready for
         rollouts once it answers at all. A worker that cannot start is a WorkerStartError naming why."""
         self.loop = asyncio.get_running_loop()
-        self._idle = [_Process(self.command) for _ in range(self.size)]
+        self._idle = [self.spawn() for _ in range(self.size)]
         try:
             await asyncio.gather(*(worker.ready() for worker in self._idle))
-        except _WorkerGone as error:
+        except WorkerGone as error:
             await self.close()
             raise WorkerStartError(str(error)) from None
 
@@ -256,11 +298,11 @@ class RolloutPool:
         if not self._idle:
             raise PoolFull(self.retry_after_s)
         worker = self._idle.pop()
-        if worker.dead or worker.process.poll() is not None:  # died while idle, or in its last job
+        if not worker.alive():  # died while idle, or in its last job
             stopping = asyncio.get_running_loop().create_task(worker.stop())
             self._stopping.add(stopping)  # the loop keeps only a weak reference to a task
             stopping.add_done_callback(self._stopping.discard)
-            worker = _Process(self.command)
+            worker = self.spawn()
         job = RolloutJob(self, worker, plan, transport)
         self._jobs.add(job)
         self.metrics.rollouts_in_flight.inc()

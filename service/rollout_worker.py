@@ -1,7 +1,8 @@
-"""A rollout worker process: its own model, simulator and recorder, loaded once; plans in, encoded frames out.
+"""A rollout worker: its own model, simulator and recorder, loaded once; plans in, encoded frames out.
 
 `python -m service.rollout_worker --fd N ...` is started by service/rollout_pool.py with one end of a socket
-pair. Messages both ways are a kind byte, a 4-byte length and a payload (msgpack where structured; no pickle):
+pair; a Ray actor (service/engines/ray_rollouts.py) runs the same `Worker` over a queue instead. Messages
+both ways are a kind byte, a 4-byte length and a payload (msgpack where structured; no pickle):
 
     server -> worker   JOB {plan, transport}   CANCEL (stop the running rollout at its next step)
     worker -> server   READY   DATA <bytes to forward as they are>   END {summary, rrd}   FAILED <reason>
@@ -21,6 +22,7 @@ import signal
 import socket
 import struct
 import sys
+from typing import Protocol
 
 import mujoco
 import torch
@@ -41,6 +43,23 @@ log = logging.getLogger("service.rollout_worker")
 
 def message(kind: bytes, payload: bytes = b"") -> bytes:
     return HEADER.pack(kind, len(payload)) + payload
+
+
+class WorkerChannel(Protocol):
+    """Where a worker's messages go and its cancellation comes from: a socket (`Channel`) or a Ray actor's queue."""
+
+    def send(self, kind: bytes, payload: bytes = b"") -> None: ...
+
+    def start_job(self) -> None: ...
+
+    def cancelled(self) -> bool: ...
+
+
+def prepare_process(torch_threads: int) -> None:
+    """What a worker's process needs before it loads: MuJoCo's warnings logged, torch's threads set."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    mujoco.set_mju_user_warning(lambda text: log.warning("mujoco: %s", text))
+    torch.set_num_threads(torch_threads)
 
 
 class Channel:
@@ -101,7 +120,7 @@ class Worker:
             self._recorder = Recorder(self.backend.model, self.backend.control_dt)
         return self._recorder
 
-    def run(self, channel: Channel, job: dict) -> None:
+    def run(self, channel: WorkerChannel, job: dict) -> None:
         """One rollout: frames as DATA in the job's transport (or a recording), then END with the summary."""
         transport = job["transport"]
         plan = RolloutPlan.from_message(job["plan"])
@@ -156,9 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--torch-threads", type=int, default=1)
     args = parser.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the server stops us itself
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    mujoco.set_mju_user_warning(lambda text: log.warning("mujoco: %s", text))
-    torch.set_num_threads(args.torch_threads)
+    prepare_process(args.torch_threads)
     channel = Channel(socket.socket(fileno=args.fd))
     try:
         worker = Worker(args.checkpoint, args.device, json.loads(args.backend))

@@ -43,7 +43,11 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535)
     workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes (each loads its own model)")
     rollout_workers: int = Field(
-        2, ge=1, le=64, description="rollout worker processes, each with its own model: rollouts at once; more get 503"
+        2,
+        ge=1,
+        le=64,
+        description="rollout workers, each with its own model and simulator: rollouts at once (more get 503); "
+        "processes under uvicorn, Ray actors anywhere in the cluster under engine ray (per replica)",
     )
     max_steps: int = Field(2000, ge=1, le=100_000, description="most control steps of one rollout")
     max_batch: int = Field(1024, ge=1, le=65_536, description="most rows of one /act or /value request")
@@ -70,6 +74,9 @@ class Settings(BaseSettings):
     )
     replicas: int = Field(1, ge=1, le=1024, description="Ray Serve replicas (engine ray), each with its own model")
     replica_cpus: float = Field(1.0, gt=0, le=256, description="CPUs Ray reserves per replica (engine ray)")
+    rollout_actor_cpus: float = Field(
+        1.0, gt=0, le=256, description="CPUs Ray reserves per rollout worker actor (engine ray)"
+    )
     ray_address: str | None = Field(None, description="Ray cluster to join (engine ray; default: start one here)")
 
 

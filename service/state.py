@@ -29,7 +29,7 @@ from relabel import RelabelBuffer
 from service.batching import ActBatcher, Batcher
 from service.errors import ServiceError, bad_input
 from service.metrics import Metrics
-from service.rollout_pool import RolloutPool, WorkerCommand, WorkerStartError
+from service.rollout_pool import ProcessWorker, RolloutPool, RolloutWorker, WorkerCommand, WorkerStartError
 from service.settings import Settings
 from service.zcache import ZCache
 
@@ -58,7 +58,7 @@ class ServiceState:
 
     Lanes, so that a long job never delays control: `act_lane` runs only the /act and WebSocket batches
     (a forward pass of ~0.1 ms per batch), `bulk_lane` everything else (reward relabelling on the buffer,
-    goals, tracking, /value, rollout planning), and rollouts run in worker processes (service/rollout_pool.py).
+    goals, tracking, /value, rollout planning), and rollouts run in rollout workers (service/rollout_pool.py).
     One thread each: the backend's scratch MjData is not thread-safe (only the bulk lane touches it), and
     with torch at one intra-op thread per lane (`Settings.torch_threads`) the two lanes fill two cores
     without oversubscribing them; torch and numpy release the GIL in the heavy part of each call. (A shorter
@@ -77,7 +77,7 @@ class ServiceState:
     bulk_lane: ThreadPoolExecutor  # inference, /value, request-side sim conversions, rollout planning
     z_cache: ZCache  # z of rewards relabelled on the buffer
     batcher: Batcher  # /act and the WebSocket stream, on the act lane
-    rollouts: RolloutPool  # worker processes, each with its own model, simulator and recorder
+    rollouts: RolloutPool  # workers (processes, or Ray actors), each with its own model, simulator and recorder
 
     def __init__(
         self,
@@ -85,8 +85,10 @@ class ServiceState:
         checkpoint: Checkpoint,
         metrics: Metrics,
         make_batcher: Callable[[ServiceState], Batcher] | None = None,
+        make_rollout_worker: Callable[[WorkerCommand], RolloutWorker] = ProcessWorker,
     ) -> None:
-        """`make_batcher(self)` replaces the /act micro-batcher (Ray Serve's batching on that engine)."""
+        """`make_batcher(self)` replaces the /act micro-batcher (Ray Serve's batching on that engine), and
+        `make_rollout_worker(command)` the rollout worker processes (Ray actors on that engine)."""
         self.settings = settings
         self.model = checkpoint.model
         self.backend = checkpoint.backend
@@ -111,7 +113,9 @@ class ServiceState:
         command = WorkerCommand(
             str(checkpoint.path.resolve()), settings.device, self.backend.spec(), settings.torch_threads
         )
-        self.rollouts = RolloutPool(settings.rollout_workers, command, metrics, settings.retry_after_s)
+        self.rollouts = RolloutPool(
+            settings.rollout_workers, lambda: make_rollout_worker(command), metrics, settings.retry_after_s
+        )
 
     async def start(self) -> None:
         """Start the rollout workers (waiting until they have loaded), then the batcher's consumers."""

@@ -24,11 +24,16 @@ class RunningServer:
     app: object
 
     def metric(self, name: str, client: httpx.Client, labels: str = "") -> float:
-        """The sum of one /metrics series (0 if absent), e.g. metric("bfm_rollouts_in_flight", client)."""
+        """The sum of one /metrics series over the samples that have `labels` (0 if none), e.g.
+        metric("bfm_rollouts_total", client, '{status="done"}'); every sample also has its `replica`."""
         text = client.get(f"{self.url}/metrics").text
-        any_labels = r"(?:\{[^}]*\})?"
-        pattern = "^" + re.escape(name) + (re.escape(labels) if labels else any_labels) + r" ([0-9.e+-]+)$"
-        return sum(float(m.group(1)) for m in re.finditer(pattern, text, re.MULTILINE))
+        pattern = "^" + re.escape(name) + r"(?:\{([^}]*)\})? ([0-9.e+-]+)$"
+        wanted = set(re.findall(r'\w+="[^"]*"', labels))
+        return sum(
+            float(m.group(2))
+            for m in re.finditer(pattern, text, re.MULTILINE)
+            if wanted <= set(re.findall(r'\w+="[^"]*"', m.group(1) or ""))
+        )
 
 
 def free_port() -> int:

@@ -27,20 +27,33 @@ def run(settings: Settings) -> int:
         return 2
     joined = settings.ray_address or os.environ.get("RAY_ADDRESS")  # None: ray.init starts a local instance
     ray.init(address=settings.ray_address)  # replicas' logs (requests, errors) come to this console
-    needed, cpus = settings.replicas * settings.replica_cpus, ray.cluster_resources().get("CPU", 0.0)
+    per_replica = settings.replica_cpus + settings.rollout_workers * settings.rollout_actor_cpus
+    needed, cpus = settings.replicas * per_replica, ray.cluster_resources().get("CPU", 0.0)
     if needed > cpus:  # Serve would wait for the missing CPUs forever (or for an autoscaler to add nodes)
         print(
-            f"bfm-serve: {settings.replicas} replicas x {settings.replica_cpus} CPUs need {needed:g} CPUs, Ray has "
-            f"{cpus:g}" + (": lower --replicas or --replica-cpus" if joined is None else " now (waiting for more)"),
+            f"bfm-serve: {settings.replicas} replicas x ({settings.replica_cpus} + {settings.rollout_workers} "
+            f"rollout actors x {settings.rollout_actor_cpus}) CPUs need {needed:g} CPUs, Ray has {cpus:g}"
+            + (
+                ": lower --replicas, --replica-cpus, --rollout-workers or --rollout-actor-cpus"
+                if joined is None
+                else " now (waiting for more)"
+            ),
             file=sys.stderr,
         )
         if joined is None:
             ray.shutdown()
             return 2
     serve.start(http_options={"host": settings.host, "port": settings.port})
+    host, port = listening_address()
+    if (host, port) != (settings.host, settings.port):
+        print(
+            f"bfm-serve: Serve already runs on this cluster, its proxies on {host}:{port}: --host/--port "
+            "do not move them (serve shutdown first to change them)",
+            file=sys.stderr,
+        )
     serve.run(application(settings, settings.replicas, settings.replica_cpus), name=APP_NAME, route_prefix="/")
     print(
-        f"bfm-serve: serving on http://{settings.host}:{settings.port} "
+        f"bfm-serve: serving on http://{host}:{port} "
         f"({settings.replicas} Ray Serve replica(s), Ray at {ray.get_runtime_context().gcs_address})",
         flush=True,
     )
@@ -57,6 +70,15 @@ def run(settings: Settings) -> int:
         ray.shutdown()
     print("bfm-serve: stopped", file=sys.stderr)
     return 0
+
+
+def listening_address() -> tuple[str, int]:
+    """Where Serve's proxies listen: set by whoever started Serve on the cluster first (a later serve.start's
+    http_options are ignored). Serve has no public call for it; its client's config is the source."""
+    from ray.serve.context import _get_global_client
+
+    config = _get_global_client().http_config
+    return config.host, config.port
 
 
 @dataclass

@@ -1,9 +1,11 @@
 """The service on Ray Serve: the app of `service.main.create_app` as N replicas behind Serve's proxy.
 
 Each replica builds the app itself (an ingress builder function, evaluated in the replica) and Serve runs its
-lifespan there, so every replica loads the checkpoint once and holds its own model, buffer cache and rollout
-pool. /act is batched by Serve's `@serve.batch` over the requests one replica receives. Serve's proxy spreads
-requests over the replicas and passes streams (JSON Lines, .rrd, the WebSocket) through as they are written.
+lifespan there, so every replica loads the checkpoint once and holds its own model and buffer cache; its
+rollout pool's workers are Ray actors (service/engines/ray_rollouts.py) that Ray places anywhere in the
+cluster. /act is batched by Serve's `@serve.batch` over the requests one replica receives, when a request
+has others to share a pass with. Serve's proxy spreads requests over the replicas and passes streams (JSON
+Lines, .rrd, the WebSocket) through as they are written.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from ray import serve
 from ray.serve import Application
 
 from service.deps import to_numpy
+from service.engines.ray_rollouts import actor_workers
 from service.main import create_app
 from service.replica import process_name
 from service.settings import Settings
@@ -31,14 +34,17 @@ MAX_ONGOING_REQUESTS = 256
 class ServeActBatcher:
     """The /act batcher of a replica on Serve's own batching, with the interface of `service.batching.ActBatcher`.
 
-    A batch closes when the window (`act_batch_window_ms`) ends or it holds `act_max_batch_rows` rows; the
-    forward pass runs on the replica's act lane, so the event loop keeps accepting the next batch.
+    As under uvicorn, a request waits for a batch only when others are outstanding as it arrives: a lone one
+    (a closed loop) runs its pass at once, since `@serve.batch` would make it wait out the whole window. A
+    batch closes when the window (`act_batch_window_ms`) ends or it holds `act_max_batch_rows` rows; every
+    pass runs on the replica's act lane, so the event loop keeps accepting the next batch.
     """
 
     def __init__(self, state: ServiceState) -> None:
         self._model = state.model
         self._executor = state.act_lane
         self._on_batch = state.metrics.record_batch
+        self._outstanding = 0  # requests alone in a pass or in Serve's queues, both kinds
         settings = state.settings
         batching = serve.batch(
             max_batch_size=max(settings.act_max_batch_rows, settings.max_batch),  # one request always fits
@@ -56,7 +62,14 @@ class ServeActBatcher:
 
     async def act(self, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
         """Actions (n x action_dim) for obs (n x obs_dim) with z (1 or n rows), checked by the caller."""
-        return await self._queues[mean]((obs, z))
+        alone = self._outstanding == 0
+        self._outstanding += 1
+        try:
+            if alone:
+                return (await self._forward_batch(mean)([(obs, z)]))[0]
+            return await self._queues[mean]((obs, z))
+        finally:
+            self._outstanding -= 1
 
     def _forward_batch(self, mean: bool):
         async def forward(items: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
@@ -87,7 +100,13 @@ def deployment(settings: Settings, replicas: int = 1, replica_cpus: float = 1.0)
 
     def build_app() -> FastAPI:  # runs in the replica
         replica = f"{serve.get_replica_context().replica_id.unique_id}@{process_name()}"
-        return create_app(Settings(**arguments), replica=replica, make_batcher=ServeActBatcher)
+        settings = Settings(**arguments)
+        return create_app(
+            settings,
+            replica=replica,
+            make_batcher=ServeActBatcher,
+            make_rollout_worker=actor_workers(settings.rollout_actor_cpus),
+        )
 
     return serve.deployment(
         serve.ingress(build_app)(),

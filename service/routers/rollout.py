@@ -1,4 +1,7 @@
-"""POST /rollout: a MuJoCo rollout in a worker process, streamed as JSON Lines (or msgpack), or as a .rrd file."""
+"""POST /rollout: a MuJoCo rollout in a rollout worker, streamed as JSON Lines (or msgpack), or as a .rrd file.
+
+`X-BFM-Rollout-Worker` names the worker that ran it (`host:pid` of a worker process, `actor:NAME` on Ray).
+"""
 
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ State = Annotated[ServiceState, Depends(get_state)]
 JSONL = "application/x-ndjson"
 RRD = "application/octet-stream"
 DISCONNECT_POLL_S = 0.2  # how often a recording rollout checks that its client is still there
+WORKER_HEADER = "X-BFM-Rollout-Worker"
 
 
 class _JobStream(StreamingResponse):
@@ -29,7 +33,7 @@ class _JobStream(StreamingResponse):
     mid-way, or gone before the body generator even started (whose own `finally` would then never run)."""
 
     def __init__(self, job: RolloutJob, media_type: str) -> None:
-        super().__init__(job.chunks(), media_type=media_type)
+        super().__init__(job.chunks(), media_type=media_type, headers={WORKER_HEADER: job.worker_name})
         self.job = job
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -53,7 +57,8 @@ async def _recording(request: Request, job: RolloutJob) -> Response:
         raise ServiceError(503, "the server is shutting down; the rollout was cancelled", headers={"Retry-After": "1"})
     if rrd is None:
         raise ServiceError(500, f"the rollout failed before its recording was built: {summary.get('detail')}")
-    return Response(rrd, media_type=RRD, headers={"Content-Disposition": 'attachment; filename="rollout.rrd"'})
+    headers = {"Content-Disposition": 'attachment; filename="rollout.rrd"', WORKER_HEADER: job.worker_name}
+    return Response(rrd, media_type=RRD, headers=headers)
 
 
 @router.post(

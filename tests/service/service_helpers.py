@@ -20,7 +20,14 @@ ENGINES = ["uvicorn", "ray"]
 
 def default_settings(checkpoint: Path) -> Settings:
     """The default configuration (no API key), with limits small enough for fast fuzzing."""
-    return Settings(checkpoint=checkpoint, port=0, max_steps=300, rollout_workers=2, act_batch_window_ms=2.0)
+    return Settings(
+        checkpoint=checkpoint,
+        port=0,
+        max_steps=300,
+        rollout_workers=2,
+        act_batch_window_ms=2.0,
+        rollout_actor_cpus=0.1,  # engine ray: every app of a test run fits the 2 CPUs of its Ray instance
+    )
 
 
 def strict_settings(checkpoint: Path) -> Settings:
@@ -36,6 +43,7 @@ def strict_settings(checkpoint: Path) -> Settings:
         act_batch_window_ms=100.0,
         max_steps=5000,
         retry_after_s=2,
+        rollout_actor_cpus=0.1,
     )
 
 

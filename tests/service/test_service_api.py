@@ -223,9 +223,13 @@ def test_openapi_and_docs(client):
 
 
 def test_metrics_report_routes_batches_and_steps(client, server):
-    client.post("/act", json={"obs": [0.0] * OBS, "z": [1.0] * Z})
-    text = client.get("/metrics").text
-    assert 'bfm_requests_total{method="POST",route="/act",status="200"}' in text
+    replica = client.post("/act", json={"obs": [0.0] * OBS, "z": [1.0] * Z}).headers["x-bfm-replica"]
+    answer = client.get("/metrics")
+    assert answer.headers["x-bfm-replica"] == replica  # one replica here: the one that served /act
+    text = answer.text
+    assert f'bfm_requests_total{{method="POST",route="/act",status="200",replica="{replica}"}}' in text
+    samples = [line for line in text.splitlines() if line.startswith("bfm_")]
+    assert samples and all(f'replica="{replica}"' in line for line in samples)  # every series says whose it is
     for name in (
         "bfm_request_seconds_bucket",
         "bfm_act_batch_rows_bucket",

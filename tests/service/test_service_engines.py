@@ -16,6 +16,7 @@ from test_service_api import (  # noqa: F401 (collected here again)
     test_act_equals_model,
     test_goal_from_pose_qpos_and_obs,
     test_health_and_readiness,
+    test_metrics_report_routes_batches_and_steps,
     test_model_info,
     test_reward_from_samples_equals_model,
     test_tracking_from_clip_qpos_and_obs,
@@ -28,6 +29,8 @@ from test_service_errors import (  # noqa: F401
     test_undecodable_bodies_are_refused_with_what_failed,
 )
 from test_service_rollout import (  # noqa: F401
+    test_disconnect_mid_stream_cancels_the_rollout,
+    test_full_pool_answers_503_with_retry_after,
     test_rollout_in_msgpack_is_the_json_stream_as_messages,
     test_rollout_matches_the_same_loop_in_process,
     test_rollout_streams_the_requested_frames_and_a_summary,

@@ -1,7 +1,9 @@
-"""Ray Serve specifics: the deploy configs build the app, two replicas share load and survive losing one, the CLI."""
+"""Ray Serve specifics: the deploy configs build the app, two replicas share load and survive losing one, the CLI,
+rollouts on Ray actors (uvicorn's frames, a dead actor replaced), /act batching that spares a lone request."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -16,13 +18,14 @@ import numpy as np
 import pytest
 import yaml
 from service_helpers import default_settings, f32
+from test_service_rollout import frames_and_summary, wait_until
 
 pytest.importorskip("ray", reason="needs the ray extra: pip install -e '.[ray]'")
 from ray.serve import Application
 from ray.serve.schema import ServeDeploySchema
 
 import model
-from service.engines import ray_serve
+from service.engines import ray_rollouts, ray_serve
 from service.testing import free_port
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "ray"
@@ -163,17 +166,42 @@ def test_engine_ray_refuses_more_cpus_than_a_local_ray_has(tiny_checkpoint):
     command = [sys.executable, "-m", "service", "--engine", "ray", "--replicas", "64", "--replica-cpus", "64"]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=180, check=False)
     assert done.returncode == 2, done.stdout[-2000:] + done.stderr[-2000:]
-    assert "need 4096 CPUs" in done.stderr and "lower --replicas or --replica-cpus" in done.stderr
+    assert "need 4224 CPUs" in done.stderr and "lower --replicas, --replica-cpus" in done.stderr
 
 
-def test_concurrent_acts_on_one_replica_share_forward_passes(ray_serve, tiny_checkpoint):
+WINDOW_MS = 100.0  # the longest window the settings allow: a request that waits it is plain to see
+BATCH_COUNTS = ("bfm_act_batch_requests_count", "bfm_act_batch_requests_sum")  # forward passes, requests
+
+
+@pytest.fixture(scope="module")
+def batching(ray_serve, tiny_checkpoint):
+    settings = default_settings(tiny_checkpoint).model_copy(update={"act_batch_window_ms": WINDOW_MS})
+    with ray_serve.serve_app(settings, "batching") as server:
+        yield server
+
+
+def test_a_lone_act_pays_no_batching_window(batching):
+    """@serve.batch alone would hold every request for its window, even with nothing to batch it with."""
+    with httpx.Client(base_url=batching.url, timeout=60) as client:
+        before = [batching.metric(name, client) for name in BATCH_COUNTS]
+        in_app_ms = []
+        for _ in range(10):  # one at a time: each request is alone on the replica
+            answer = client.post("/act", json=ACT)
+            assert answer.status_code == 200
+            in_app_ms.append(float(answer.headers["server-timing"].split("dur=")[1]))
+        after = [batching.metric(name, client) for name in BATCH_COUNTS]
+    assert [a - b for a, b in zip(after, before, strict=True)] == [10, 10]  # ten passes of one request each
+    # Time inside the app (Server-Timing, Serve's hops excluded) against the window it would have waited.
+    assert sorted(in_app_ms)[len(in_app_ms) // 2] < WINDOW_MS / 2, in_app_ms
+
+
+def test_concurrent_acts_on_one_replica_share_forward_passes(batching, tiny_checkpoint):
     """Serve's @serve.batch: calls that arrive within the window share passes, each gets its own rows back."""
     bfm, callers = model.load(tiny_checkpoint), 8
     obs = [f32(i + 1, 67, seed=i) for i in range(callers)]  # different row counts: the splits must line up
     zs = [np.random.default_rng(i).standard_normal(16).astype(np.float32) for i in range(callers)]
-    settings = default_settings(tiny_checkpoint).model_copy(update={"act_batch_window_ms": 100.0})
-    counts = ("bfm_act_batch_requests_count", "bfm_act_batch_requests_sum")  # forward passes, requests
-    with ray_serve.serve_app(settings, "batching") as server, httpx.Client(base_url=server.url, timeout=60) as client:
+    counts, server = BATCH_COUNTS, batching
+    with httpx.Client(base_url=server.url, timeout=60) as client:
         before = [server.metric(name, client) for name in counts]
         barrier = threading.Barrier(callers)
 
@@ -190,3 +218,83 @@ def test_concurrent_acts_on_one_replica_share_forward_passes(ray_serve, tiny_che
     for i in range(callers):
         np.testing.assert_allclose(answers[i], bfm.act(obs[i], zs[i]).numpy(), atol=1e-6)
     assert requests == callers and passes < callers, f"{callers} concurrent calls took {passes} forward passes"
+
+
+@pytest.fixture(scope="module")
+def actors(ray_serve, tiny_checkpoint):
+    """An app whose one rollout worker is a Ray actor."""
+    settings = default_settings(tiny_checkpoint).model_copy(update={"rollout_workers": 1})
+    with ray_serve.serve_app(settings, "actors") as server:
+        yield server
+
+
+def _actor(header: str, ray):
+    """The Ray actor that X-BFM-Rollout-Worker names, and its process id."""
+    assert header.startswith("actor:bfm-rollout-"), header
+    handle = ray.get_actor(header.removeprefix("actor:"), namespace=ray_rollouts.NAMESPACE)
+    return handle, int(ray.get(handle.where.remote(), timeout=60).rsplit(":", 1)[1])
+
+
+def test_rollouts_run_on_ray_actors_with_uvicorn_s_frames(actors, server, ray_local):
+    """The same seeded, noisy rollout from a worker process under uvicorn and from an actor under Serve."""
+    task = {"reward": "stand", "steps": 25, "seed": 3, "init": "fall", "mean": False}
+    with httpx.Client(timeout=120) as client:
+        on_ray = client.post(f"{actors.url}/rollout", json=task)
+        on_uvicorn = client.post(f"{server.url}/rollout", json=task)
+    assert on_ray.status_code == on_uvicorn.status_code == 200
+    _, pid = _actor(on_ray.headers["x-bfm-rollout-worker"], ray_local)
+    replica_pid = int(on_ray.headers["x-bfm-replica"].rsplit(":", 1)[1])
+    assert pid not in (replica_pid, os.getpid())  # a process of its own, not the replica's
+    (frames, summary), (expected, expected_summary) = map(frames_and_summary, (on_ray, on_uvicorn))
+    assert len(frames) == 25 and frames == expected  # every qpos, action and reward, bit for bit (as JSON)
+    assert {k: summary[k] for k in ("steps", "return", "status")} == {
+        k: expected_summary[k] for k in ("steps", "return", "status")
+    }
+
+
+def test_a_killed_rollout_actor_ends_its_rollout_and_is_replaced(actors, ray_local):
+    z = {"z": [1.0] * 16}
+    with httpx.Client(base_url=actors.url, timeout=120) as client:
+        with client.stream("POST", "/rollout", json={**z, "steps": 300}) as answer:
+            lines = answer.iter_lines()
+            assert json.loads(next(lines))["type"] == "frame"
+            first = answer.headers["x-bfm-rollout-worker"]
+            os.kill(_actor(first, ray_local)[1], signal.SIGKILL)  # mid-rollout
+            summary = [json.loads(line) for line in lines][-1]
+        assert summary["type"] == "summary" and summary["status"] == "error", summary
+        answer = client.post("/rollout", json={**z, "steps": 5})
+        frames, summary = frames_and_summary(answer)
+        second = answer.headers["x-bfm-rollout-worker"]
+        assert summary["status"] == "done" and len(frames) == 5 and second != first
+        os.kill(_actor(second, ray_local)[1], signal.SIGKILL)  # while idle: its death is seen, not met
+        wait_until(
+            lambda: actors.metric("bfm_rollout_workers_alive", client) == 0, "the idle actor's death went unseen"
+        )
+        answer = client.post("/rollout", json={**z, "steps": 5})
+        frames, summary = frames_and_summary(answer)
+        assert summary["status"] == "done" and answer.headers["x-bfm-rollout-worker"] not in (first, second)
+
+
+def test_joining_a_cluster_prints_where_serve_really_listens(ray_serve, ray_local, tiny_checkpoint):
+    """Serve already runs (the session's proxy): --port cannot move it, and the printed address says so."""
+    asked = free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "BFM_CHECKPOINT": str(tiny_checkpoint)}
+    command = [sys.executable, "-m", "service", "--engine", "ray", "--port", str(asked)]
+    command += ["--ray-address", ray_local.get_runtime_context().gcs_address, "--replica-cpus", "0.25"]
+    command += ["--rollout-workers", "1", "--rollout-actor-cpus", "0.1"]
+    with subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as process:
+        try:
+            lines = []
+            for line in process.stdout:
+                lines.append(line)
+                if "serving on" in line:
+                    break
+            assert f"serving on http://127.0.0.1:{ray_serve.port} " in lines[-1], "".join(lines[-20:])
+            assert any(f"proxies on 127.0.0.1:{ray_serve.port}" in line for line in lines), "".join(lines[-20:])
+            assert httpx.get(f"http://127.0.0.1:{ray_serve.port}/model", timeout=30).status_code == 200
+            process.send_signal(signal.SIGINT)
+            assert process.wait(timeout=60) == 0
+        finally:
+            if process.poll() is None:
+                process.kill()
+    assert httpx.get(f"http://127.0.0.1:{ray_serve.port}/model", timeout=30).status_code == 404  # its app left

@@ -32,6 +32,7 @@ def frames_and_summary(answer: httpx.Response) -> tuple[list[dict], dict]:
 def test_rollout_streams_the_requested_frames_and_a_summary(client):
     answer = client.post("/rollout", json={"reward": "stand", "steps": 40, "seed": 1})
     assert answer.status_code == 200 and answer.headers["content-type"].startswith("application/x-ndjson")
+    assert answer.headers["x-bfm-rollout-worker"]  # which worker ran it (checked per engine elsewhere)
     frames, summary = frames_and_summary(answer)
     assert [f["step"] for f in frames] == list(range(40))
     assert frames[0]["time"] == pytest.approx(0.025) and len(frames[0]["qpos"]) == 28 and len(frames[0]["action"]) == 21
@@ -288,10 +289,13 @@ def test_a_worker_that_dies_ends_its_rollout_with_an_error_and_is_replaced(serve
         lines = answer.iter_lines()
         assert json.loads(next(lines))["type"] == "frame"
         killed = pool.worker_pids()
+        assert int(answer.headers["x-bfm-rollout-worker"].rsplit(":", 1)[1]) in killed  # named by its process
+        assert server.metric("bfm_rollout_workers_alive", client) == 2
         for pid in killed:  # the busy one and the idle one
             os.kill(pid, signal.SIGKILL)
         summary = [json.loads(line) for line in lines][-1]
     assert summary["type"] == "summary" and summary["status"] == "error", summary
+    wait_until(lambda: server.metric("bfm_rollout_workers_alive", client) == 0, "the idle worker's death went unseen")
     frames, summary = frames_and_summary(client.post("/rollout", json={"z": Z, "steps": 5}, timeout=120))
     assert summary["status"] == "done" and len(frames) == 5
     assert set(pool.worker_pids()) - set(killed), "no replacement worker ran the second rollout"

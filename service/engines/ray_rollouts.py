@@ -1,0 +1,171 @@
+"""Rollout workers as Ray actors (`--engine ray`): each holds the model and a simulator, anywhere in the cluster.
+
+An actor runs `service.rollout_worker.Worker`, the code a worker process runs, over a bounded queue instead of
+a socket: the server starts a rollout with `run` (it simulates in one of the actor's threads), pulls the
+framed messages with `take` (whatever is queued, at least one message) and stops it with `cancel`. The
+queue's bound is the back-pressure: a client that reads slowly stops the simulation, as a full socket stops
+a worker process. The messages are the socket's bytes (msgpack payloads). Actors belong to the replica that
+made them and end with it; Ray places them on any node with `rollout_actor_cpus` free, so a replica's
+rollouts spread over the cluster's cores.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import functools
+import logging
+import queue
+import socket
+import threading
+import uuid
+from collections.abc import Callable
+
+import ray
+from bfm_client import codec
+from ray.exceptions import RayError
+
+from service.replica import process_name
+from service.rollout_pool import WorkerCommand, WorkerGone
+from service.rollout_worker import CANCEL, FAILED, HEADER, JOB, Worker, message, prepare_process
+
+NAMESPACE = "bfm"  # the actors' names (`ray list actors`, tests) live here
+QUEUED_MESSAGES = 8  # groups of frames an actor runs ahead of its reader
+CALLS = 4  # run, take, cancel and the liveness watch, at once
+
+log = logging.getLogger("service")
+
+
+class QueueChannel:
+    """The actor's end: a bounded queue of framed messages, and cancellation by job number (calls to a
+    threaded actor may arrive in any order, so a CANCEL may come before its job, or after the next began)."""
+
+    def __init__(self, depth: int) -> None:
+        self._queue: queue.Queue[bytes] = queue.Queue(depth)
+        self.job = 0  # the job running, or the last one
+        self._cancelled = 0  # every job up to this number is cancelled
+
+    def send(self, kind: bytes, payload: bytes = b"") -> None:
+        self._queue.put(message(kind, payload))
+
+    def start_job(self) -> None:
+        """Nothing to reset: cancellation is by job number."""
+
+    def cancelled(self) -> bool:
+        return self._cancelled >= self.job
+
+    def cancel(self, job: int) -> None:
+        self._cancelled = max(self._cancelled, job)
+
+    def take(self) -> bytes:
+        messages = [self._queue.get()]
+        while True:
+            try:
+                messages.append(self._queue.get_nowait())
+            except queue.Empty:
+                return b"".join(messages)
+
+
+class RolloutActor:
+    """The Ray actor: one `Worker` (model, backend, recorder), loaded when the actor starts."""
+
+    def __init__(self, command: dict) -> None:
+        prepare_process(command["torch_threads"])
+        self._worker = Worker(command["checkpoint"], command["device"], command["backend_spec"])
+        self._channel = QueueChannel(QUEUED_MESSAGES)
+        self._ends = threading.Event()  # never set: `lives` returns only when the actor dies
+
+    def where(self) -> str:
+        """host:pid of the actor's process (answered once it has loaded)."""
+        return process_name()
+
+    def run(self, job: int, payload: bytes) -> None:
+        self._channel.job = job
+        try:
+            self._worker.run(self._channel, codec.unpackb(payload))
+        except Exception as error:  # a bug: the server must hear of it, not wait
+            log.exception("rollout actor failed")
+            self._channel.send(FAILED, f"{type(error).__name__}: {error}".encode())
+
+    def take(self) -> bytes:
+        return self._channel.take()
+
+    def cancel(self, job: int) -> None:
+        self._channel.cancel(job)
+
+    def lives(self) -> None:
+        self._ends.wait()
+
+
+_Remote = ray.remote(RolloutActor)
+
+
+class ActorWorker:
+    """The server's handle on one rollout actor: the pool's `RolloutWorker` interface over actor calls."""
+
+    def __init__(self, command: WorkerCommand, cpus: float) -> None:
+        actor_name = f"bfm-rollout-{uuid.uuid4().hex[:12]}"
+        self.name = f"actor:{actor_name}"
+        self.pid: int | None = None
+        self.dead = False
+        self._actor = _Remote.options(
+            name=actor_name, namespace=NAMESPACE, num_cpus=cpus, max_concurrency=CALLS
+        ).remote(dataclasses.asdict(command))
+        self._jobs = 0
+        self._buffer = bytearray()
+        self._ready: asyncio.Future | None = None
+        self._run: ray.ObjectRef | None = None  # kept until the next job (its errors surface through take)
+        watch = self._actor.lives.remote().future()
+        watch.add_done_callback(lambda _: setattr(self, "dead", True))
+        self._watch = watch
+
+    async def _call(self, method, *args):
+        try:
+            return await method.remote(*args)
+        except RayError as error:
+            self.dead = True
+            lines = str(error).strip().splitlines()
+            raise WorkerGone(f"the rollout actor {self.name} is gone: {lines[-1] if lines else type(error)}") from None
+
+    async def ready(self) -> None:
+        if self._ready is None:
+            self._ready = asyncio.ensure_future(self._call(self._actor.where))
+        host, pid = (await asyncio.shield(self._ready)).rsplit(":", 1)
+        self.pid = int(pid) if host == socket.gethostname() else None
+
+    def send(self, kind: bytes, payload: bytes = b"") -> None:
+        if kind == JOB:
+            self._jobs += 1
+            self._run = self._actor.run.remote(self._jobs, payload)
+        elif kind == CANCEL:
+            self._actor.cancel.remote(self._jobs)
+
+    async def receive(self) -> tuple[bytes, bytes]:
+        while True:
+            if len(self._buffer) >= HEADER.size:
+                kind, length = HEADER.unpack_from(self._buffer)
+                end = HEADER.size + length
+                if len(self._buffer) >= end:
+                    payload = bytes(self._buffer[HEADER.size : end])
+                    del self._buffer[:end]
+                    if kind == FAILED:
+                        self.dead = True
+                        raise WorkerGone(payload.decode(errors="replace"))
+                    return kind, payload
+            self._buffer += await self._call(self._actor.take)
+
+    def alive(self) -> bool:
+        return not self.dead
+
+    async def stop(self) -> None:
+        self.dead = True
+        if self._ready is not None and not self._ready.done():
+            self._ready.cancel()
+        with contextlib.suppress(RayError):  # already gone
+            ray.kill(self._actor, no_restart=True)
+
+
+def actor_workers(cpus: float) -> Callable[[WorkerCommand], ActorWorker]:
+    """`make_rollout_worker` of the Ray engine: actors that each reserve `cpus`."""
+    return functools.partial(ActorWorker, cpus=cpus)

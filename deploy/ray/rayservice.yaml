@@ -14,6 +14,7 @@ spec:
         args:
           checkpoint: checkpoints/default
           rollout_workers: 2
+          rollout_actor_cpus: 1.0
           act_batch_window_ms: 1.0
         runtime_env:
           env_vars:

@@ -227,8 +227,9 @@ def test_metrics_report_routes_batches_and_steps(client, server):
     answer = client.get("/metrics")
     assert answer.headers["x-bfm-replica"] == replica  # one replica here: the one that served /act
     text = answer.text
-    assert f'bfm_requests_total{{method="POST",route="/act",status="200",replica="{replica}"}}' in text
     samples = [line for line in text.splitlines() if line.startswith("bfm_")]
+    act = ('method="POST"', 'route="/act"', 'status="200"', f'replica="{replica}"')
+    assert any(line.startswith("bfm_requests_total{") and all(label in line for label in act) for line in samples)
     assert samples and all(f'replica="{replica}"' in line for line in samples)  # every series says whose it is
     for name in (
         "bfm_request_seconds_bucket",

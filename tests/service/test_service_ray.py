@@ -66,7 +66,8 @@ def test_the_application_built_from_the_config_serves(ray_serve, tiny_checkpoint
 
     (spec,) = _configs()[0]["applications"]
     serve.run(
-        _builder(spec["import_path"])({**spec["args"], "checkpoint": str(tiny_checkpoint)}),
+        # The config's rollout actors reserve a CPU each: fewer here, on a 2-CPU Ray instance.
+        _builder(spec["import_path"])({**spec["args"], "checkpoint": str(tiny_checkpoint), "rollout_actor_cpus": 0.1}),
         name="config",
         route_prefix="/config",
     )
@@ -236,8 +237,13 @@ def _actor(header: str, ray):
 
 
 def test_rollouts_run_on_ray_actors_with_uvicorn_s_frames(actors, server, ray_local):
-    """The same seeded, noisy rollout from a worker process under uvicorn and from an actor under Serve."""
-    task = {"reward": "stand", "steps": 25, "seed": 3, "init": "fall", "mean": False}
+    """The same seeded, noisy rollout from a worker process under uvicorn and from an actor under Serve.
+
+    An explicit z: a named reward's z is relabelled on each replica's own B(s') cache, computed at start-up
+    with that process's torch threads (Ray gives a replica one), so it may differ in the last bits.
+    """
+    z = np.random.default_rng(7).standard_normal(16).tolist()
+    task = {"z": z, "score": "stand", "steps": 25, "seed": 3, "init": "fall", "mean": False}
     with httpx.Client(timeout=120) as client:
         on_ray = client.post(f"{actors.url}/rollout", json=task)
         on_uvicorn = client.post(f"{server.url}/rollout", json=task)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import contextvars
 import dataclasses
 import functools
 import logging
@@ -109,20 +110,26 @@ class ActorWorker:
         self.name = f"actor:{actor_name}"
         self.pid: int | None = None
         self.dead = False
-        self._actor = _Remote.options(
-            name=actor_name, namespace=NAMESPACE, num_cpus=cpus, max_concurrency=CALLS
-        ).remote(dataclasses.asdict(command))
+        actor = _Remote.options(name=actor_name, namespace=NAMESPACE, num_cpus=cpus, max_concurrency=CALLS)
+        self._actor = self._submit(actor, dataclasses.asdict(command))  # a replacement starts in a request
         self._jobs = 0
         self._buffer = bytearray()
         self._ready: asyncio.Future | None = None
         self._run: ray.ObjectRef | None = None  # kept until the next job (its errors surface through take)
-        watch = self._actor.lives.remote().future()
+        watch = self._submit(self._actor.lives).future()
         watch.add_done_callback(lambda _: setattr(self, "dead", True))
         self._watch = watch
 
+    @staticmethod
+    def _submit(method, *args):
+        """`method.remote(*args)` outside the calling request's context: Serve cancels every task that a
+        cancelled request (its client gone) started, and the actor and its calls are the pool's, not the
+        request's (`abandon()` ends a job)."""
+        return contextvars.Context().run(method.remote, *args)
+
     async def _call(self, method, *args):
         try:
-            return await method.remote(*args)
+            return await self._submit(method, *args)
         except RayError as error:
             self.dead = True
             lines = str(error).strip().splitlines()
@@ -137,9 +144,9 @@ class ActorWorker:
     def send(self, kind: bytes, payload: bytes = b"") -> None:
         if kind == JOB:
             self._jobs += 1
-            self._run = self._actor.run.remote(self._jobs, payload)
+            self._run = self._submit(self._actor.run, self._jobs, payload)
         elif kind == CANCEL:
-            self._actor.cancel.remote(self._jobs)
+            self._submit(self._actor.cancel, self._jobs)
 
     async def receive(self) -> tuple[bytes, bytes]:
         while True:

@@ -29,7 +29,6 @@ from test_service_errors import (  # noqa: F401
     test_undecodable_bodies_are_refused_with_what_failed,
 )
 from test_service_rollout import (  # noqa: F401
-    test_disconnect_mid_stream_cancels_the_rollout,
     test_full_pool_answers_503_with_retry_after,
     test_rollout_in_msgpack_is_the_json_stream_as_messages,
     test_rollout_matches_the_same_loop_in_process,

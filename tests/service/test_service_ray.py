@@ -6,19 +6,21 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
 import pytest
 import yaml
 from service_helpers import default_settings, f32
-from test_service_rollout import frames_and_summary, wait_until
+from test_service_rollout import frames_and_summary, send_post, wait_until
 
 pytest.importorskip("ray", reason="needs the ray extra: pip install -e '.[ray]'")
 from ray.serve import Application
@@ -221,10 +223,13 @@ def test_concurrent_acts_on_one_replica_share_forward_passes(batching, tiny_chec
     assert requests == callers and passes < callers, f"{callers} concurrent calls took {passes} forward passes"
 
 
+LONG = 100_000  # steps no rollout here runs to the end: only a cancellation ends it
+
+
 @pytest.fixture(scope="module")
 def actors(ray_serve, tiny_checkpoint):
     """An app whose one rollout worker is a Ray actor."""
-    settings = default_settings(tiny_checkpoint).model_copy(update={"rollout_workers": 1})
+    settings = default_settings(tiny_checkpoint).model_copy(update={"rollout_workers": 1, "max_steps": LONG})
     with ray_serve.serve_app(settings, "actors") as server:
         yield server
 
@@ -304,3 +309,21 @@ def test_joining_a_cluster_prints_where_serve_really_listens(ray_serve, ray_loca
             if process.poll() is None:
                 process.kill()
     assert httpx.get(f"http://127.0.0.1:{ray_serve.port}/model", timeout=30).status_code == 404  # its app left
+
+
+@pytest.mark.parametrize("form", ["jsonl", "rrd"])
+def test_a_client_that_leaves_cancels_its_rollout_on_the_actor(actors, form):
+    """Serve's proxy holds some of a stream, so uvicorn's test of this (300 frames) would end first here."""
+    task = {"z": [1.0] * 16, "steps": LONG} | ({"format": "rrd"} if form == "rrd" else {})
+    with httpx.Client(base_url=actors.url, timeout=60) as client:
+        cancelled = actors.metric("bfm_rollouts_total", client, '{status="cancelled"}')
+        steps = actors.metric("bfm_sim_steps_total", client)
+        url = urlsplit(actors.url)
+        with socket.create_connection((url.hostname, url.port)) as sock:
+            send_post(sock, f"{url.path}/rollout", task)
+            wait_until(lambda: actors.metric("bfm_rollouts_in_flight", client) == 1, "it did not start")
+            if form == "jsonl":
+                assert sock.recv(1)  # the stream has begun
+        wait_until(lambda: actors.metric("bfm_rollouts_in_flight", client) == 0, "the rollout went on after its client")
+        assert actors.metric("bfm_rollouts_total", client, '{status="cancelled"}') == cancelled + 1
+        assert actors.metric("bfm_sim_steps_total", client) - steps < LONG

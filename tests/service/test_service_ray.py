@@ -143,6 +143,10 @@ def test_python_m_service_engine_ray_serves_and_stops(tiny_checkpoint):
         "1",
         "--replica-cpus",
         "0.25",
+        "--rollout-workers",
+        "1",
+        "--rollout-actor-cpus",
+        "0.1",
         "--port",
         str(port),
     ]
@@ -156,6 +160,8 @@ def test_python_m_service_engine_ray_serves_and_stops(tiny_checkpoint):
             assert f"serving on http://127.0.0.1:{port}" in lines[-1], "".join(lines[-20:])
             answer = httpx.get(f"http://127.0.0.1:{port}/model", timeout=30)
             assert answer.status_code == 200 and "@" in answer.headers["x-bfm-replica"]
+            answer = httpx.post(f"http://127.0.0.1:{port}/rollout", json={"z": ACT["z"], "steps": 3}, timeout=60)
+            assert answer.status_code == 200 and answer.headers["x-bfm-rollout-worker"].startswith("actor:")
             process.send_signal(signal.SIGINT)
             assert process.wait(timeout=60) == 0
         finally:

@@ -1,5 +1,6 @@
-"""Ray Serve against uvicorn, side by side: /act throughput and rollout steps/s with 1 and 2 replicas, and what
-Ray's proxy adds to every request. Needs the ray extra; runs alone (not part of `python -m bench`):
+"""Ray Serve against uvicorn, side by side: /act throughput and rollout steps/s with 1 and 2 replicas, rollouts
+on 1 and 2 of a replica's rollout actors, and what Ray's proxy adds to every request. Needs the ray extra; runs
+alone (not part of `python -m bench`):
 
     python -m bench.ray_bench [--checkpoint DIR] [--out DIR] [--quick]
 
@@ -43,6 +44,7 @@ class Budget:
 FULL = Budget()
 QUICK = Budget(clients=4, act_s=0.3, rollout_steps=20, health_calls=10, rounds=1)
 REPLICAS = (1, 2)
+ACTOR_CPUS = 0.1  # what each rollout actor reserves: every app must fit this one machine's CPUs in Ray
 
 
 @dataclass
@@ -90,6 +92,9 @@ def measure(bfm: model.BFM, targets: dict[str, Target], budget: Budget) -> dict:
             throughput.setdefault(name, []).append(rate)
             rate = _rollout_rate(target, {**body, "steps": budget.rollout_steps}, budget.rollouts_at_once)
             rollouts.setdefault(name, []).append(rate)
+            # One rollout at a time keeps one worker (process or actor) busy: against n at once, on n of them.
+            rate = _rollout_rate(target, {**body, "steps": budget.rollout_steps}, 1)
+            rollouts.setdefault(f"{name}_one", []).append(rate)
     health, latency, throughput = Rounds(health), Rounds(latency), Rounds(throughput)
     rollouts = Rounds(rollouts)
     c, n = budget.clients, budget.rollouts_at_once
@@ -100,6 +105,8 @@ def measure(bfm: model.BFM, targets: dict[str, Target], budget: Budget) -> dict:
         throughput.ratio("ray_2", "ray_1", f"/act throughput, {c} clients: Ray Serve 2 replicas / 1"),
         rollouts.ratio("ray_1", "uvicorn", f"total rollout steps/s, {n} at once: Ray Serve 1 replica / uvicorn"),
         rollouts.ratio("ray_2", "ray_1", f"total rollout steps/s, {n} at once: Ray Serve 2 replicas / 1"),
+        rollouts.ratio("ray_1", "ray_1_one", f"total rollout steps/s, Ray Serve 1 replica: {n} actors busy / 1"),
+        rollouts.ratio("uvicorn", "uvicorn_one", f"total rollout steps/s, uvicorn: {n} worker processes busy / 1"),
     ]
     figures = {
         "healthz_p50_ms": {name: 1e3 * health.median(name) for name in targets},
@@ -108,6 +115,7 @@ def measure(bfm: model.BFM, targets: dict[str, Target], budget: Budget) -> dict:
         "ray_overhead_per_act_ms": 1e3 * (latency.median("ray_1") - latency.median("uvicorn")),
         "act_requests_per_s": {name: throughput.median(name) for name in targets},
         "rollout_total_steps_per_s": {name: rollouts.median(name) for name in targets},
+        "rollout_steps_per_s_one_at_a_time": {name: rollouts.median(f"{name}_one") for name in targets},
     }
     samples = {
         "healthz_s": health.samples,
@@ -125,7 +133,9 @@ def run(checkpoint: Path, budget: Budget) -> dict:
 
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
     bfm = model.load(checkpoint)
-    settings = Settings(checkpoint=checkpoint.resolve(), rollout_workers=budget.rollouts_at_once)
+    settings = Settings(
+        checkpoint=checkpoint.resolve(), rollout_workers=budget.rollouts_at_once, rollout_actor_cpus=ACTOR_CPUS
+    )
     uvicorn = Server(checkpoint, "--rollout-workers", str(budget.rollouts_at_once)).wait_ready()
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
     try:
@@ -163,18 +173,22 @@ def markdown(results: dict) -> str:
         "",
         (
             f"Ray Serve adds {f['ray_overhead_per_request_ms']:.2f} ms to a request that does nothing (`GET /healthz`) "
-            f"and {f['ray_overhead_per_act_ms']:.2f} ms to one `/act` (which, unlike the uvicorn batcher, also waits "
-            "out the batching window when it is alone); medians, one client."
+            f"and {f['ray_overhead_per_act_ms']:.2f} ms to one `/act` (a lone one waits no batching window on either "
+            "engine); medians, one client. Rollouts run in uvicorn's worker processes and in Ray Serve's rollout "
+            "actors (each replica's own)."
         ),
         "",
-        "| server | /healthz p50 (ms) | /act p50, 1 client (ms) | /act requests/s | rollout steps/s (total) |",
-        "|---|---:|---:|---:|---:|",
+        (
+            "| server | /healthz p50 (ms) | /act p50, 1 client (ms) | /act requests/s | rollout steps/s "
+            f"({results['budget']['rollouts_at_once']} at once, total) | rollout steps/s (1 at a time) |"
+        ),
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for name in f["act_p50_ms"]:
         lines.append(
             f"| {name} | {f['healthz_p50_ms'][name]:.2f} | {f['act_p50_ms'][name]:.2f} | "
             f"{f['act_requests_per_s'][name]:.0f} | "
-            f"{f['rollout_total_steps_per_s'][name]:.0f} |"
+            f"{f['rollout_total_steps_per_s'][name]:.0f} | {f['rollout_steps_per_s_one_at_a_time'][name]:.0f} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -37,7 +37,7 @@ def test_quick_ray_bench_writes_finite_positive_ratios(tmp_path, tiny_checkpoint
     )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     results = json.loads((tmp_path / "ray_results.json").read_text())
-    assert len(results["ratios"]) == 6
+    assert len(results["ratios"]) == 8
     assert all(math.isfinite(r["ratio"]) and r["ratio"] > 0 for r in results["ratios"])
     assert set(results["figures"]["act_requests_per_s"]) == {"uvicorn", "ray_1", "ray_2"}
     assert "| ray_2 |" in (tmp_path / "ray_results.md").read_text()

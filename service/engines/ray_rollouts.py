@@ -2,7 +2,7 @@
 
 An actor runs `service.rollout_worker.Worker`, the code a worker process runs, over a bounded queue instead of
 a socket: the server starts a rollout with `run` (it simulates in one of the actor's threads), pulls the
-framed messages with `take` (whatever is queued, at least one message) and stops it with `cancel`. The
+framed messages with `take` (a few at a time: each call costs CPU) and stops it with `cancel`. The
 queue's bound is the back-pressure: a client that reads slowly stops the simulation, as a full socket stops
 a worker process. The messages are the socket's bytes (msgpack payloads). Actors belong to the replica that
 made them and end with it; Ray places them on any node with `rollout_actor_cpus` free, so a replica's
@@ -20,6 +20,7 @@ import logging
 import queue
 import socket
 import threading
+import time
 import uuid
 from collections.abc import Callable
 
@@ -29,10 +30,13 @@ from ray.exceptions import RayError
 
 from service.replica import process_name
 from service.rollout_pool import WorkerCommand, WorkerGone
-from service.rollout_worker import CANCEL, FAILED, HEADER, JOB, Worker, message, prepare_process
+from service.rollout_worker import CANCEL, END, FAILED, HEADER, JOB, Worker, message, prepare_process
+from service.rollouts import GROUP_S
 
 NAMESPACE = "bfm"  # the actors' names (`ray list actors`, tests) live here
 QUEUED_MESSAGES = 8  # groups of frames an actor runs ahead of its reader
+TAKE_MESSAGES = 4  # most groups of frames one `take` waits for ...
+TAKE_S = GROUP_S  # ... and for how long after the first
 CALLS = 4  # run, take, cancel and the liveness watch, at once
 
 log = logging.getLogger("service")
@@ -60,12 +64,17 @@ class QueueChannel:
         self._cancelled = max(self._cancelled, job)
 
     def take(self) -> bytes:
+        """The next messages: at least one, and up to TAKE_MESSAGES of them within TAKE_S of the first (each
+        call costs both processes CPU; a live viewer already sees frames in groups of up to GROUP_S), or
+        whatever is there when the job ends."""
         messages = [self._queue.get()]
-        while True:
+        deadline = time.monotonic() + TAKE_S
+        while len(messages) < TAKE_MESSAGES and messages[-1][:1] not in (END, FAILED):
             try:
-                messages.append(self._queue.get_nowait())
+                messages.append(self._queue.get(timeout=max(0.0, deadline - time.monotonic())))
             except queue.Empty:
-                return b"".join(messages)
+                break
+        return b"".join(messages)
 
 
 class RolloutActor:
@@ -115,6 +124,8 @@ class ActorWorker:
         self._jobs = 0
         self._buffer = bytearray()
         self._ready: asyncio.Future | None = None
+        self._take: asyncio.Task | None = None  # the next batch of messages, asked for ahead (after the last
+        # job's END it waits in the actor for the next job's first)
         self._run: ray.ObjectRef | None = None  # kept until the next job (its errors surface through take)
         watch = self._submit(self._actor.lives).future()
         watch.add_done_callback(lambda _: setattr(self, "dead", True))
@@ -160,15 +171,25 @@ class ActorWorker:
                         self.dead = True
                         raise WorkerGone(payload.decode(errors="replace"))
                     return kind, payload
-            self._buffer += await self._call(self._actor.take)
+            if self._take is None:
+                self._take = self._next_take()
+            taken = await asyncio.shield(self._take)
+            self._take = self._next_take()  # already on its way while these messages are forwarded
+            self._buffer += taken
+
+    def _next_take(self) -> asyncio.Task:
+        take = asyncio.ensure_future(self._call(self._actor.take))
+        take.add_done_callback(lambda done: done.cancelled() or done.exception())  # seen, if nobody awaits it
+        return take
 
     def alive(self) -> bool:
         return not self.dead
 
     async def stop(self) -> None:
         self.dead = True
-        if self._ready is not None and not self._ready.done():
-            self._ready.cancel()
+        for pending in (self._ready, self._take):
+            if pending is not None and not pending.done():
+                pending.cancel()
         with contextlib.suppress(RayError):  # already gone
             ray.kill(self._actor, no_restart=True)
 

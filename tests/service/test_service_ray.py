@@ -333,3 +333,33 @@ def test_a_client_that_leaves_cancels_its_rollout_on_the_actor(actors, form):
         wait_until(lambda: actors.metric("bfm_rollouts_in_flight", client) == 0, "the rollout went on after its client")
         assert actors.metric("bfm_rollouts_total", client, '{status="cancelled"}') == cancelled + 1
         assert actors.metric("bfm_sim_steps_total", client) - steps < LONG
+
+
+def test_an_actor_s_channel_cancels_by_job_number_and_takes_a_few_messages_at_a_time():
+    """Calls to a threaded actor may come in any order: a CANCEL before its job, or one for a job long gone."""
+    from service.rollout_worker import DATA, END, HEADER
+
+    channel = ray_rollouts.QueueChannel(depth=16)
+    channel.cancel(1)  # came before job 1 started
+    channel.job = 1
+    assert channel.cancelled()
+    channel.job = 2
+    assert not channel.cancelled()  # a late CANCEL of job 1 leaves job 2 alone
+    channel.cancel(1)
+    assert not channel.cancelled()
+    for i in range(6):
+        channel.send(DATA, bytes([i]))
+    channel.send(END, b"x")
+    channel.send(DATA, b"the next job's")
+
+    def kinds(taken: bytes) -> list[bytes]:
+        found = []
+        while taken:
+            kind, length = HEADER.unpack_from(taken)
+            found.append(kind)
+            taken = taken[HEADER.size + length :]
+        return found
+
+    assert kinds(channel.take()) == [DATA] * ray_rollouts.TAKE_MESSAGES
+    assert kinds(channel.take()) == [DATA] * (6 - ray_rollouts.TAKE_MESSAGES) + [END]  # a job's take ends at its END
+    assert kinds(channel.take()) == [DATA]

@@ -83,7 +83,7 @@ class RolloutWorker(Protocol):
         """False once it is known dead: the pool then starts another in its place."""
 
     async def stop(self) -> None:
-        """End it, politely first."""
+        """End it (a process is asked first, an actor killed)."""
 
 
 class ProcessWorker:

@@ -68,6 +68,12 @@ async def _recording(request: Request, job: RolloutJob) -> Response:
         200: {
             "description": "frames then a summary line, or the .rrd file",
             "content": {JSONL: {}, codec.MSGPACK: {}, RRD: {}},
+            "headers": {
+                WORKER_HEADER: {
+                    "description": "the worker that ran it: host:pid of a worker process, actor:NAME on Ray",
+                    "schema": {"type": "string"},
+                }
+            },
         }
     },
     response_class=StreamingResponse,

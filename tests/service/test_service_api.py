@@ -219,6 +219,7 @@ def test_openapi_and_docs(client):
         "/rollout",
     ):
         assert path in schema["paths"], path
+    assert "X-BFM-Rollout-Worker" in schema["paths"]["/rollout"]["post"]["responses"]["200"]["headers"]
     assert client.get("/docs").status_code == 200
 
 

@@ -219,13 +219,19 @@ def test_openapi_and_docs(client):
         "/rollout",
     ):
         assert path in schema["paths"], path
+    assert "X-BFM-Rollout-Worker" in schema["paths"]["/rollout"]["post"]["responses"]["200"]["headers"]
     assert client.get("/docs").status_code == 200
 
 
 def test_metrics_report_routes_batches_and_steps(client, server):
-    client.post("/act", json={"obs": [0.0] * OBS, "z": [1.0] * Z})
-    text = client.get("/metrics").text
-    assert 'bfm_requests_total{method="POST",route="/act",status="200"}' in text
+    replica = client.post("/act", json={"obs": [0.0] * OBS, "z": [1.0] * Z}).headers["x-bfm-replica"]
+    answer = client.get("/metrics")
+    assert answer.headers["x-bfm-replica"] == replica  # one replica here: the one that served /act
+    text = answer.text
+    samples = [line for line in text.splitlines() if line.startswith("bfm_")]
+    act = ('method="POST"', 'route="/act"', 'status="200"', f'replica="{replica}"')
+    assert any(line.startswith("bfm_requests_total{") and all(label in line for label in act) for line in samples)
+    assert samples and all(f'replica="{replica}"' in line for line in samples)  # every series says whose it is
     for name in (
         "bfm_request_seconds_bucket",
         "bfm_act_batch_rows_bucket",

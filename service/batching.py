@@ -9,6 +9,10 @@ are outstanding (queued or in the running pass), or a batch whose queue already 
 pays no window, even a closed loop that sends its next observation the moment it has its action (a rule on
 the time since the previous arrival would make such a client wait a window on every step); under
 concurrent load every batch gets one.
+
+A lone small request, with nothing else outstanding, does not even go to the act lane: it runs on the event
+loop (`INLINE_MAX_ROWS`), after letting the requests already on the sockets reach the batcher (any that do make
+it a batch again). Bulk work never runs on the loop, so it still cannot delay control.
 """
 
 from __future__ import annotations
@@ -24,12 +28,20 @@ import numpy as np
 from model import BFM
 from service.deps import to_numpy
 
+# A lone request of at most this many rows runs on the event loop itself, with the act lane idle: a forward
+# pass of ~0.15 ms costs less there than the hand-off to the lane's thread and back (~0.1 ms, several times
+# that on a busy machine). Larger ones still go to the lane, so the loop never stalls on a big batch.
+INLINE_MAX_ROWS = 8
+# Loop turns a lone request waits before it runs inline: one for the event loop to poll the sockets, one for
+# the requests read there to reach the batcher. Any that did make it a batch.
+INLINE_YIELDS = 2
+
 
 @dataclass
 class _Pending:
     obs: np.ndarray  # n x obs_dim
     z: np.ndarray  # 1 x z_dim or n x z_dim
-    future: asyncio.Future
+    future: asyncio.Future | None  # None: run inline, nobody waits on it
     concurrent: bool = False  # others were outstanding when it arrived: worth a window
 
 
@@ -41,12 +53,14 @@ class ActBatcher:
         window_s: float,
         max_rows: int,
         on_batch: Callable[[int, int], None] = lambda requests, rows: None,
+        inline_max_rows: int = INLINE_MAX_ROWS,
     ) -> None:
         self.model = model
         self.executor = executor
         self.window_s = window_s
         self.max_rows = max_rows
         self.on_batch = on_batch
+        self.inline_max_rows = inline_max_rows
         self._queues: dict[bool, asyncio.Queue[_Pending]] = {}
         self._consumers: list[asyncio.Task] = []
         self._outstanding = 0  # requests queued or in a pass, both kinds
@@ -64,13 +78,24 @@ class ActBatcher:
 
     async def act(self, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
         """Actions (n x action_dim) for obs (n x obs_dim) with z (1 or n rows), checked by the caller."""
-        future = asyncio.get_running_loop().create_future()
-        self._queues[mean].put_nowait(_Pending(obs, z, future, self._outstanding > 0))
+        others = self._outstanding
         self._outstanding += 1
         try:
+            if others == 0 and len(obs) <= self.inline_max_rows and await self._still_alone():
+                actions = self._forward([_Pending(obs, z, None)], mean)
+                self.on_batch(1, len(obs))
+                return actions
+            future = asyncio.get_running_loop().create_future()
+            self._queues[mean].put_nowait(_Pending(obs, z, future, self._outstanding > 1))
             return await future
         finally:
             self._outstanding -= 1
+
+    async def _still_alone(self) -> bool:
+        """After the requests already read from the sockets had their turn: is this one still the only one?"""
+        for _ in range(INLINE_YIELDS):
+            await asyncio.sleep(0)
+        return self._outstanding == 1
 
     async def _collect(self, queue: asyncio.Queue[_Pending]) -> list[_Pending]:
         loop = asyncio.get_running_loop()

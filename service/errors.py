@@ -43,6 +43,16 @@ def _validation_errors(error: RequestValidationError) -> tuple[str, list[dict]]:
     return summary or "invalid request", errors
 
 
+def _json_decode_error(error: RequestValidationError) -> str | None:
+    """The message for a body that FastAPI could not parse as JSON (its `json_invalid` error), else None."""
+    for item in error.errors():
+        if item.get("type") == "json_invalid":
+            position = item.get("loc", ("body", "?"))[-1]
+            reason = item.get("ctx", {}).get("error", "JSON decode error")
+            return f"invalid JSON body: {reason} at position {position}"
+    return None
+
+
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, error: ServiceError) -> JSONResponse:
@@ -50,6 +60,9 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, error: RequestValidationError) -> JSONResponse:
+        undecodable = _json_decode_error(error)
+        if undecodable is not None:  # not JSON at all: 400, as an undecodable msgpack body (422: JSON, invalid)
+            return JSONResponse(error_body(undecodable), status_code=400)
         summary, errors = _validation_errors(error)
         return JSONResponse(error_body(summary, errors), status_code=422)
 

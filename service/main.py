@@ -11,6 +11,7 @@ from fastapi.openapi.utils import get_openapi
 
 from service.batching import Batcher
 from service.errors import CatchAllMiddleware, install_error_handlers
+from service.fast_act import ActFastPath
 from service.metrics import Metrics, MetricsMiddleware
 from service.openapi import facts, specialise
 from service.replica import ReplicaHeaderMiddleware, process_name
@@ -46,12 +47,15 @@ def create_app(
     replica: str | None = None,
     make_batcher: Callable[[ServiceState], Batcher] | None = None,
     make_rollout_worker: Callable[[WorkerCommand], RolloutWorker] = ProcessWorker,
+    fast_act: bool = True,
 ) -> FastAPI:
     """The app for `settings` (default: from the environment); `preloaded` skips loading in the lifespan.
 
     `replica` names this process in `X-BFM-Replica` (default host:pid); `make_batcher` replaces the /act
     micro-batcher by another with its interface (Ray Serve's batching, see service/engines/ray_serve.py), and
     `make_rollout_worker` the rollout worker processes (Ray actors: service/engines/ray_rollouts.py).
+    `fast_act=False` leaves every POST /act to its FastAPI route (service/fast_act.py answers the same; the
+    tests compare the two).
     """
     settings = settings or get_settings()
     replica = replica or process_name()
@@ -98,7 +102,9 @@ def create_app(
     for router in (*routers, playground.router):
         app.include_router(router)
     playground.mount(app)
-    app.add_middleware(CatchAllMiddleware)  # innermost: errors become 500s before metrics count them
+    if fast_act:
+        app.add_middleware(ActFastPath)  # inside every middleware below: the same key, cap, metrics, header
+    app.add_middleware(CatchAllMiddleware)  # errors become 500s before metrics count them
     if settings.api_key is not None:
         app.add_middleware(APIKeyMiddleware, api_key=settings.api_key.get_secret_value())
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)

@@ -22,7 +22,7 @@ async def _send_json(send: Send, status: int, detail: str, extra_headers: tuple 
     await send({"type": "http.response.body", "body": body})
 
 
-def _route_path(scope: Scope) -> str:
+def route_path(scope: Scope) -> str:
     """The path below the app's mount point: `path` includes `root_path` (e.g. a Ray Serve route prefix)."""
     path, root = scope.get("path", ""), scope.get("root_path", "")
     return path[len(root) :] if root and path.startswith(root) else path
@@ -38,7 +38,7 @@ class APIKeyMiddleware:
         return hmac.compare_digest(given, self.key)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        path = _route_path(scope)
+        path = route_path(scope)
         public = path in OPEN_PATHS or path == OPEN_PAGES[0] or path.startswith(OPEN_PAGES[1])
         if scope["type"] not in ("http", "websocket") or public or self._allowed(scope):
             await self.app(scope, receive, send)

@@ -9,6 +9,7 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import httpx
 import uvicorn
@@ -43,11 +44,11 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def serve_in_thread(settings: Settings, start_timeout_s: float = 120.0) -> Iterator[RunningServer]:
+def serve_in_thread(settings: Settings, start_timeout_s: float = 120.0, **app_options: Any) -> Iterator[RunningServer]:
     """Serve `settings` (host forced to 127.0.0.1; port 0 picks a free one) until the block exits; the start
-    includes loading the rollout worker processes."""
+    includes loading the rollout worker processes. `app_options` go to `create_app` (e.g. `fast_act=False`)."""
     settings = settings.model_copy(update={"host": "127.0.0.1", "port": settings.port or free_port()})
-    app = create_app(settings)
+    app = create_app(settings, **app_options)
     config = uvicorn.Config(
         app,
         host=settings.host,

@@ -23,8 +23,13 @@ def is_msgpack(content_type: str | None) -> bool:
     return bool(content_type) and content_type.split(";")[0].strip().lower() == codec.MSGPACK
 
 
+def accepts_msgpack(accept: str | None) -> bool:
+    """Whether an Accept header asks for msgpack answers."""
+    return bool(accept) and codec.MSGPACK in accept.lower()
+
+
 def wants_msgpack(request: Request) -> bool:
-    return codec.MSGPACK in request.headers.get("accept", "").lower()
+    return accepts_msgpack(request.headers.get("accept"))
 
 
 async def _decoded(request: Request) -> Request:
@@ -79,7 +84,12 @@ def encode_line(payload: Any, msgpack: bool) -> bytes:
     return orjson.dumps(payload, default=_json_default, option=_JSON_OPTIONS | orjson.OPT_APPEND_NEWLINE)
 
 
-def respond(request: Request, payload: dict[str, Any], status: int = 200) -> Response:
-    """Answer in msgpack (numpy arrays as raw buffers) if the client accepts it, else JSON."""
-    msgpack = wants_msgpack(request)
+def answer(accept: str | None, payload: dict[str, Any], status: int = 200) -> Response:
+    """Msgpack (numpy arrays as raw buffers) if the Accept header asks for it, else JSON."""
+    msgpack = accepts_msgpack(accept)
     return Response(encode(payload, msgpack), status_code=status, media_type=codec.MSGPACK if msgpack else codec.JSON)
+
+
+def respond(request: Request, payload: dict[str, Any], status: int = 200) -> Response:
+    """Answer in msgpack if the client accepts it, else JSON."""
+    return answer(request.headers.get("accept"), payload, status)

@@ -28,15 +28,26 @@ def _checked_z(state: ServiceState, z: np.ndarray, rows: int, name: str = "z") -
     return check_match(check_width(z, state.model.z_dim, name), rows, name)
 
 
-async def _act(state: ServiceState, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
+def act_inputs(state: ServiceState, obs: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """obs and z checked against the model and the settings (a ServiceError if not), as they were sent."""
     obs = _checked_obs(state, obs)
-    z = _checked_z(state, z, 1 if obs.ndim == 1 else len(obs))
+    return obs, _checked_z(state, z, 1 if obs.ndim == 1 else len(obs))
+
+
+async def act_on(state: ServiceState, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
+    """The batcher's actions for checked inputs (`act_inputs`), one row for a 1-D obs."""
     action = await state.batcher.act(np.atleast_2d(obs), np.atleast_2d(z), mean)
     return action[0] if obs.ndim == 1 else action
 
 
+async def _act(state: ServiceState, obs: np.ndarray, z: np.ndarray, mean: bool) -> np.ndarray:
+    return await act_on(state, *act_inputs(state, obs, z), mean)
+
+
 @router.post("/act", response_model=ActResponse, summary="pi(s, z): actions for observations under z (batched)")
 async def act(request: Request, body: ActRequest, state: State):
+    # Common bodies are answered by service/fast_act.py before they get here, the same way (no docstring:
+    # it would become the operation's description).
     return respond(request, {"action": await _act(state, body.obs, body.z, body.mean)})
 
 

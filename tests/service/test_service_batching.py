@@ -33,6 +33,7 @@ def test_concurrent_acts_are_batched_and_each_gets_its_own_answer(strict_server,
         return await answer
 
     monkeypatch.setattr(batcher, "act", counted_act)
+    monkeypatch.setattr(batcher, "inline_max_rows", 0)  # a lone call would run on the loop, not the held lane
     before = batch_metrics(strict_server, strict_client)
     # Hold the compute thread: whatever the machine's speed, every call queues before the first pass ends, so
     # the calls share at most two passes (the first batch, already waiting on the thread, and the rest).
@@ -116,3 +117,34 @@ def test_a_lone_closed_loop_client_never_waits_a_window(bfm):
 
     asyncio.run(main())
     assert seen == [(1, 1)] * 5
+
+
+def test_a_lone_small_request_runs_on_the_loop_and_a_large_one_on_the_act_lane(bfm):
+    import asyncio
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from service.batching import INLINE_MAX_ROWS, ActBatcher
+
+    async def main() -> None:
+        lane = ThreadPoolExecutor(1)
+        batcher = ActBatcher(bfm, lane, window_s=0.0, max_rows=1000)
+        batcher.start()
+        gate = threading.Event()
+        lane.submit(gate.wait, 60)  # the act lane is held: only what runs on the loop can answer
+        try:
+            z = bfm.sample_z(1, torch.Generator().manual_seed(0)).numpy()
+            small, large = f32(INLINE_MAX_ROWS, 67, 1), f32(INLINE_MAX_ROWS + 1, 67, 2)
+            action = await asyncio.wait_for(batcher.act(small, z, True), timeout=10.0)
+            np.testing.assert_array_equal(action, bfm.act(small, z).numpy())
+            waiting = asyncio.ensure_future(batcher.act(large, z, True))
+            await asyncio.sleep(0.2)
+            assert not waiting.done()  # queued behind the held lane
+            gate.set()
+            np.testing.assert_allclose(await asyncio.wait_for(waiting, 10.0), bfm.act(large, z).numpy(), atol=1e-6)
+        finally:
+            gate.set()
+            await batcher.stop()
+            lane.shutdown()
+
+    asyncio.run(main())

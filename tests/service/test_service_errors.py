@@ -105,7 +105,8 @@ def test_undecodable_bodies_are_refused_with_what_failed(client):
         and answer.json()["detail"] == "invalid msgpack body: array dtype object is not allowed"
     )
     answer = client.post("/act", content=b"{not json", headers={"content-type": "application/json"})
-    assert answer.status_code == 422 and "JSON decode error" in answer.json()["detail"], answer.text
+    assert answer.status_code == 400, answer.text
+    assert answer.json()["detail"].startswith("invalid JSON body: Expecting property name"), answer.text
 
 
 def test_unknown_route_is_a_json_404(client):
@@ -174,6 +175,16 @@ def test_api_key_protects_every_route(strict_server, method, path):
             answer = anonymous.request(method, path, json={"obs": OBS, "z": Z}, headers=headers)
             assert answer.status_code == 401, (headers, answer.text)
             assert "X-API-Key" in answer.json()["detail"] and answer.headers["www-authenticate"] == "X-API-Key"
+
+
+@pytest.mark.parametrize("path", sorted({p for m, p in ROUTES if m == "POST"}))
+def test_an_unparseable_json_body_is_400_and_a_schema_invalid_one_422_on_every_post_route(client, path):
+    for raw in (b"{not json", b'{"obs": [1.0,', b"\xff\xfe"):
+        answer = client.post(path, content=raw, headers={"content-type": "application/json"})
+        assert answer.status_code == 400, (raw, answer.text)
+        assert answer.json()["detail"].startswith("invalid JSON body: "), answer.text
+    answer = client.post(path, json={"not a field": 1})
+    assert answer.status_code == 422, answer.text
 
 
 def test_health_needs_no_key_and_the_key_opens_the_rest(strict_server, strict_client):

@@ -1,5 +1,7 @@
-"""One observation's round trip against the wire's floor: WS /act/stream and POST /act from a minimal
-keep-alive `http.client` client, against a plain cross-process WebSocket echo of the same message.
+"""One observation's round trip against the wire's floor, as issue 13 defines it: a plain cross-process
+WebSocket echo of the same message plus in-process `act` on one observation (what no served round trip can
+beat: the bytes must cross, the model must run). Measured: WS /act/stream with a bare websockets client and
+through the SDK's `act_stream`, and POST /act from a minimal keep-alive `http.client` client.
 
 The echo server (bench/echo.py) is started here, next to the service, so that both are measured in the
 same run on the same machine; calls take turns in rounds and each round's median call is kept.
@@ -14,7 +16,7 @@ import time
 
 import numpy as np
 import torch
-from bfm_client import codec
+from bfm_client import Client, codec
 from websockets.sync.client import connect
 
 import model
@@ -51,9 +53,12 @@ def wire_floor(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
         with (
             connect(echo_url, compression=None) as echo,
             connect(url.replace("http", "ws") + "/act/stream", compression=None) as stream,
+            Client(url) as client,
+            client.act_stream(z) as sdk_stream,
         ):
             stream.send(codec.packb({"obs": obs, "z": z}))
             stream.recv()
+            sdk_stream.send(obs)  # z goes with the first frame
             keep_alive = http.client.HTTPConnection(host, int(port))
 
             def echo_call() -> None:
@@ -74,6 +79,7 @@ def wire_floor(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
                     "echo": echo_call,
                     "in_process": lambda: bfm.act(obs, z).numpy(),
                     "ws_act_stream": stream_call,
+                    "sdk_act_stream": lambda: sdk_stream.send(obs),
                     "http_client_act": http_call,
                 },
                 calls,
@@ -88,9 +94,12 @@ def wire_floor(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
     return {
         "figures": {f"{name}_ms": 1e3 * floor.median(name) for name in floor.samples},
         "ratios": [
-            floor.ratio("ws_act_stream", "echo", "WS /act/stream round trip / WebSocket echo of the same frame"),
-            floor.ratio("ws_act_stream", "floor", "WS /act/stream round trip / (echo + in-process act)"),
-            floor.ratio("http_client_act", "echo", "POST /act from keep-alive http.client / WebSocket echo"),
+            floor.ratio("ws_act_stream", "floor", "WS /act/stream round trip, bare client / (echo + in-process act)"),
+            floor.ratio(
+                "sdk_act_stream", "floor", "WS /act/stream round trip, SDK act_stream / (echo + in-process act)"
+            ),
+            floor.ratio("http_client_act", "floor", "POST /act from keep-alive http.client / (echo + in-process act)"),
+            floor.ratio("ws_act_stream", "echo", "WS /act/stream round trip, bare client / the echo alone"),
         ],
         "samples": floor.samples,
     }

@@ -126,6 +126,7 @@ def markdown(results: dict) -> str:
             lines += [f"Measured {section['measured']}, load average {section['load_average']:.1f}.", ""]
         figures = section["figures"]
         if key == "act_throughput":
+            lines += [f"Load generator: {figures.get('load_generator', 'bench/rawhttp.py')}.", ""]
             lines += _throughput_table(figures["by_clients"])
         else:
             lines += ["| figure | value |", "|---|---:|"]

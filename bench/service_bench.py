@@ -5,9 +5,6 @@ Run through `python -m bench`, which starts the servers; these functions only ne
 
 from __future__ import annotations
 
-import asyncio
-import time
-
 import httpx
 import numpy as np
 import torch
@@ -15,7 +12,7 @@ from bfm_client import codec
 from websockets.sync.client import connect
 
 import model
-from bench import rawhttp
+from bench import loadgen
 from bench.server import Server
 from bench.timing import Rounds, median_call_seconds
 
@@ -57,53 +54,36 @@ def act_latency(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
     }
 
 
-async def _raw_client(port: int, prepared: bytes, stop: float, latencies: list[float]) -> int:
-    connection = await rawhttp.Connection.open(port)
-    done = 0
-    try:
-        while time.monotonic() < stop:
-            sent = time.perf_counter()
-            await connection.call(prepared)
-            latencies.append(time.perf_counter() - sent)
-            done += 1
-    finally:
-        connection.close()
-    return done
-
-
 def act_load(
     port: int, obs_dim: int, z_dim: int, clients: int, seconds: float, path: str = "/act"
 ) -> tuple[float, list[float]]:
-    """Requests per second from `clients` concurrent keep-alive connections (one observation each, msgpack),
-    and every request's latency in seconds."""
-    body = codec.packb({"obs": np.zeros(obs_dim, np.float32), "z": np.ones(z_dim, np.float32)})
-    prepared, latencies = rawhttp.request(port, path, body), []
+    """Requests per second from `clients` concurrent keep-alive connections of this process (one observation
+    each, msgpack), and every request's latency in seconds."""
+    return loadgen.asyncio_load(port, path, _act_body(obs_dim, z_dim), clients, seconds)
 
-    async def main() -> int:
-        stop = time.monotonic() + seconds
-        return sum(await asyncio.gather(*(_raw_client(port, prepared, stop, latencies) for _ in range(clients))))
 
-    started = time.perf_counter()
-    done = asyncio.run(main())
-    return done / (time.perf_counter() - started), latencies
+def _act_body(obs_dim: int, z_dim: int) -> bytes:
+    return codec.packb({"obs": np.zeros(obs_dim, np.float32), "z": np.ones(z_dim, np.float32)})
 
 
 def act_throughput(
     servers: dict[str, Server], obs_dim: int, z_dim: int, levels: tuple[int, ...], seconds: float, rounds: int
 ) -> dict:
-    """Every (server, clients) pair once per round, in turns; mean requests per forward pass from /metrics."""
+    """Every (server, clients) pair once per round, in turns, from `bench.loadgen` (wrk where installed); mean
+    requests per forward pass from /metrics; latency percentiles are medians over the rounds."""
+    body = _act_body(obs_dim, z_dim)
     rates: dict[str, list[float]] = {}
-    latencies: dict[str, list[float]] = {}
+    latencies: dict[str, list[tuple[float, float]]] = {}  # (p50, p90) per round
     batches: dict[str, list[float]] = {}  # [requests, passes] over the rounds, from the servers' histograms
     for _ in range(rounds):
         for clients in levels:
             for name, server in servers.items():
                 key = f"{name}@{clients}"
                 before = [server.metric(f"bfm_act_batch_requests_{s}") for s in ("sum", "count")]
-                rate, seen = act_load(server.port, obs_dim, z_dim, clients, seconds)
+                load = loadgen.act_load(server.port, body, clients, seconds)
                 after = [server.metric(f"bfm_act_batch_requests_{s}") for s in ("sum", "count")]
-                rates.setdefault(key, []).append(rate)
-                latencies.setdefault(key, []).extend(seen)
+                rates.setdefault(key, []).append(load.requests_per_s)
+                latencies.setdefault(key, []).append((load.p50_s, load.p90_s))
                 totals = batches.setdefault(key, [0.0, 0.0])
                 totals[0] += after[0] - before[0]
                 totals[1] += after[1] - before[1]
@@ -114,8 +94,8 @@ def act_throughput(
         for name in servers:
             key = f"{name}@{clients}"
             row[f"{name}_requests_per_s"] = samples.median(key)
-            row[f"{name}_p50_ms"] = 1e3 * float(np.percentile(latencies[key], 50))
-            row[f"{name}_p90_ms"] = 1e3 * float(np.percentile(latencies[key], 90))
+            p50, p90 = np.median(latencies[key], axis=0)
+            row[f"{name}_p50_ms"], row[f"{name}_p90_ms"] = 1e3 * float(p50), 1e3 * float(p90)
             row[f"{name}_requests_per_pass"] = batches[key][0] / max(batches[key][1], 1.0)
         table.append(row)
     ratios = [
@@ -130,4 +110,4 @@ def act_throughput(
         )
         for name in servers
     ]
-    return {"figures": {"by_clients": table}, "ratios": ratios, "samples": rates}
+    return {"figures": {"by_clients": table, "load_generator": loadgen.generator()}, "ratios": ratios, "samples": rates}

@@ -68,7 +68,7 @@ QUICK = Budget(
 
 TITLES = {
     "act_latency": "/act latency against in-process act",
-    "wire_floor": "One observation's round trip against the wire's floor (a WebSocket echo)",
+    "wire_floor": "One observation's round trip against the wire's floor (a WebSocket echo + in-process act)",
     "control_beside_bulk": "Control-rate /act clients alone and beside bulk reward inference",
     "act_throughput": "/act throughput with concurrent clients, batched and unbatched",
     "rollout_modes": "Rollout steps per second: in-process, served, recorded",

@@ -7,6 +7,7 @@ either direction; there is no pickle anywhere.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -36,7 +37,7 @@ def _decode_hook(obj: dict) -> Any:
         raise ValueError(f"array dtype {dtype} is not allowed")
     shape = tuple(int(n) for n in obj["shape"])
     data = obj["data"]
-    if len(data) != dtype.itemsize * int(np.prod(shape, dtype=np.int64)):
+    if len(data) != dtype.itemsize * math.prod(shape):  # exact (np.prod would wrap on a huge shape)
         raise ValueError(f"array data has {len(data)} bytes, dtype {dtype} and shape {shape} need another size")
     return np.frombuffer(data, dtype=dtype).reshape(shape)
 

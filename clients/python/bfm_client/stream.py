@@ -14,7 +14,7 @@ from websockets.sync.client import connect as sync_connect
 
 from bfm_client import codec
 from bfm_client.errors import BFMError, ConnectionFailed, ProtocolError, ServerError, Timeout
-from bfm_client.protocol import backoff, encode_body, use_msgpack
+from bfm_client.protocol import backoff, encode_body
 from bfm_client.results import f32
 
 PATH = "/act/stream"
@@ -26,13 +26,16 @@ def ws_url(base_url: str) -> str:
 
 
 def encode_frame(obs: Any, z: Any, mean: bool | None, wire: str) -> str | bytes:
+    """A msgpack binary frame unless `wire` is "json" (a text frame): small as a frame is, msgpack is what the
+    server answers without validating it again (one float32 observation once z is set), and it answers in kind."""
     frame: dict[str, Any] = {"obs": np.ascontiguousarray(obs, dtype=np.float32)}
     if z is not None:
         frame["z"] = np.ascontiguousarray(z, dtype=np.float32)
     if mean is not None:
         frame["mean"] = mean
-    content, _ = encode_body(frame, use_msgpack(frame, wire))
-    return content if use_msgpack(frame, wire) else content.decode()  # the server answers in kind
+    binary = wire != "json"
+    content, _ = encode_body(frame, binary)
+    return content if binary else content.decode()
 
 
 def decode_reply(message: str | bytes) -> np.ndarray:

@@ -31,7 +31,7 @@ and answers msgpack when sent `Accept: application/msgpack`. Errors are JSON `{"
 ERRORS = {
     status: {"model": ErrorResponse, "description": text}
     for status, text in {
-        400: "undecodable body",
+        400: "undecodable body: not parseable as JSON or msgpack (a parsed body that the schema refuses is 422)",
         401: "missing or wrong X-API-Key",
         413: "body too large",
         422: "invalid request (shape, NaN, unknown name, limits)",

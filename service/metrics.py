@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from typing import Any
 
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from prometheus_client.metrics_core import Metric
@@ -88,6 +89,15 @@ class MetricsMiddleware:
     def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
         self.app = app
         self.metrics = metrics
+        self._series: dict[tuple[str, str, str], tuple[Any, Any]] = {}  # labelled children, looked up once
+
+    def _observe(self, route: str, method: str, status: str, seconds: float) -> None:
+        series = self._series.get((route, method, status))
+        if series is None:  # bounded: route templates x methods x statuses
+            series = self.metrics.requests.labels(route, method, status), self.metrics.latency.labels(route, method)
+            self._series[route, method, status] = series
+        series[0].inc()
+        series[1].observe(seconds)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -110,9 +120,6 @@ class MetricsMiddleware:
         try:
             await self.app(scope, receive, timed_send)
         finally:
-            route = scope.get("route")
-            # The template, never the raw path: unknown paths must not grow the label set.
-            name = getattr(route, "path", "unmatched")
-            method = scope.get("method", "")
-            self.metrics.requests.labels(name, method, str(status)).inc()
-            self.metrics.latency.labels(name, method).observe(time.perf_counter() - started)
+            # The route's template, never the raw path: unknown paths must not grow the label set.
+            name = getattr(scope.get("route"), "path", "unmatched")
+            self._observe(name, scope.get("method", ""), str(status), time.perf_counter() - started)

@@ -57,7 +57,8 @@ class ServiceState:
     """The runtime of one app: the checkpoint's resources, the lanes that compute with them, and the metrics.
 
     Lanes, so that a long job never delays control: `act_lane` runs only the /act and WebSocket batches
-    (a forward pass of ~0.1 ms per batch), `bulk_lane` everything else (reward relabelling on the buffer,
+    (a forward pass of ~0.1 ms per batch; a lone request of a few rows runs on the event loop instead, see
+    service/batching.py), `bulk_lane` everything else (reward relabelling on the buffer,
     goals, tracking, /value, rollout planning), and rollouts run in rollout workers (service/rollout_pool.py).
     One thread each: the backend's scratch MjData is not thread-safe (only the bulk lane touches it), and
     with torch at one intra-op thread per lane (`Settings.torch_threads`) the two lanes fill two cores

@@ -23,6 +23,7 @@ from test_service_api import (  # noqa: F401 (collected here again)
     test_websocket_stream_json_and_msgpack,
 )
 from test_service_errors import (  # noqa: F401
+    test_an_unparseable_json_body_is_400_and_a_schema_invalid_one_422_on_every_post_route,
     test_api_key_protects_every_route,
     test_bad_input_is_422_with_a_useful_message,
     test_health_needs_no_key_and_the_key_opens_the_rest,

@@ -23,6 +23,10 @@ START_TIMEOUT_S = 120
 UNBATCHED_FLAGS = ("--act-batch-window-ms", "0", "--act-max-batch-rows", "1")
 
 
+def _sample(name: str) -> str:
+    return "^" + re.escape(name) + r"(?:\{[^}]*\})? ([0-9.e+-]+)$"
+
+
 class Server:
     """`python -m service --checkpoint ... --port <free>` with extra `flags`; `wait_ready()`, then `close()`."""
 
@@ -55,9 +59,24 @@ class Server:
 
     def metric(self, name: str) -> float:
         """The sum of a /metrics sample over its labels (0 if absent), e.g. "bfm_act_batch_requests_count"."""
+        return self.metrics(name)[0]
+
+    def metrics(self, *names: str) -> list[float]:
+        """`metric` of each name, all from one scrape (so that a sum and its count agree)."""
         text = httpx.get(f"{self.url}/metrics", timeout=10).text
-        pattern = "^" + re.escape(name) + r"(?:\{[^}]*\})? ([0-9.e+-]+)$"
-        return sum(float(m.group(1)) for m in re.finditer(pattern, text, re.MULTILINE))
+        return [sum(float(m.group(1)) for m in re.finditer(_sample(name), text, re.MULTILINE)) for name in names]
+
+    def settled_metrics(self, *names: str, polls: int = 20) -> list[float]:
+        """`metrics` once two scrapes 50 ms apart agree: a load generator that stops (wrk) leaves requests in
+        flight, which the server still answers and counts."""
+        seen = self.metrics(*names)
+        for _ in range(polls):
+            time.sleep(0.05)
+            again = self.metrics(*names)
+            if again == seen:
+                break
+            seen = again
+        return seen
 
     def close(self) -> None:
         if self.process.poll() is None:

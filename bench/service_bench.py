@@ -66,6 +66,9 @@ def _act_body(obs_dim: int, z_dim: int) -> bytes:
     return codec.packb({"obs": np.zeros(obs_dim, np.float32), "z": np.ones(z_dim, np.float32)})
 
 
+BATCH_SERIES = ("bfm_act_batch_requests_sum", "bfm_act_batch_requests_count")  # requests, passes
+
+
 def act_throughput(
     servers: dict[str, Server], obs_dim: int, z_dim: int, levels: tuple[int, ...], seconds: float, rounds: int
 ) -> dict:
@@ -79,9 +82,9 @@ def act_throughput(
         for clients in levels:
             for name, server in servers.items():
                 key = f"{name}@{clients}"
-                before = [server.metric(f"bfm_act_batch_requests_{s}") for s in ("sum", "count")]
+                before = server.settled_metrics(*BATCH_SERIES)
                 load = loadgen.act_load(server.port, body, clients, seconds)
-                after = [server.metric(f"bfm_act_batch_requests_{s}") for s in ("sum", "count")]
+                after = server.settled_metrics(*BATCH_SERIES)
                 rates.setdefault(key, []).append(load.requests_per_s)
                 latencies.setdefault(key, []).append((load.p50_s, load.p90_s))
                 totals = batches.setdefault(key, [0.0, 0.0])

@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from service.batching import Batcher
+from service.bulk import BulkInference
 from service.errors import CatchAllMiddleware, install_error_handlers
 from service.fast_act import ActFastPath
 from service.metrics import Metrics, MetricsMiddleware
@@ -47,13 +48,15 @@ def create_app(
     replica: str | None = None,
     make_batcher: Callable[[ServiceState], Batcher] | None = None,
     make_rollout_worker: Callable[[WorkerCommand], RolloutWorker] = ProcessWorker,
+    make_bulk: Callable[[ServiceState], BulkInference] | None = None,
     fast_act: bool = True,
 ) -> FastAPI:
     """The app for `settings` (default: from the environment); `preloaded` skips loading in the lifespan.
 
     `replica` names this process in `X-BFM-Replica` (default host:pid); `make_batcher` replaces the /act
-    micro-batcher by another with its interface (Ray Serve's batching, see service/engines/ray_serve.py), and
-    `make_rollout_worker` the rollout worker processes (Ray actors: service/engines/ray_rollouts.py).
+    micro-batcher by another with its interface (Ray Serve's batching, see service/engines/ray_serve.py),
+    `make_rollout_worker` the rollout worker processes (Ray actors: service/engines/ray_rollouts.py), and
+    `make_bulk` the bulk lane's inference (Ray actors: service/engines/ray_bulk.py).
     `fast_act=False` leaves every POST /act to its FastAPI route (service/fast_act.py answers the same; the
     tests compare the two).
     """
@@ -64,7 +67,7 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         checkpoint = preloaded or await asyncio.to_thread(load_checkpoint, settings)
-        state = ServiceState(settings, checkpoint, metrics, make_batcher, make_rollout_worker)
+        state = ServiceState(settings, checkpoint, metrics, make_batcher, make_rollout_worker, make_bulk)
         await state.start()  # includes loading the rollout worker processes
         app.state.service = state
         app.openapi_schema = None  # the next /openapi.json is this model's

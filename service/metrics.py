@@ -69,6 +69,12 @@ class Metrics:
             ["result"],
             registry=r,
         )
+        self.bulk_calls = Counter(
+            "bfm_bulk_calls_total",
+            "bulk inference calls (z, /value) by the worker that ran them: the bulk lane, or a Ray actor",
+            ["worker"],
+            registry=r,
+        )
         for result in ("hit", "miss"):  # both series from the start, so a rate over them is defined
             self.z_cache.labels(result)
 
@@ -78,6 +84,9 @@ class Metrics:
     def record_batch(self, requests: int, rows: int) -> None:
         self.batch_requests.observe(requests)
         self.batch_rows.observe(rows)
+
+    def record_bulk_call(self, worker: str) -> None:
+        self.bulk_calls.labels(worker).inc()
 
     def record_z_lookup(self, hit: bool) -> None:
         self.z_cache.labels("hit" if hit else "miss").inc()

@@ -77,6 +77,14 @@ class Settings(BaseSettings):
     rollout_actor_cpus: float = Field(
         1.0, gt=0, le=256, description="CPUs Ray reserves per rollout worker actor (engine ray)"
     )
+    bulk_actors: int = Field(
+        0,
+        ge=0,
+        le=64,
+        description="Ray actors per replica running its bulk inference (named-reward relabelling, goals, tracking, "
+        "/value), each with its own model and buffer (engine ray); 0: the replica's own bulk lane",
+    )
+    bulk_actor_cpus: float = Field(1.0, gt=0, le=256, description="CPUs Ray reserves per bulk actor (engine ray)")
     ray_address: str | None = Field(None, description="Ray cluster to join (engine ray; default: start one here)")
 
 

@@ -27,6 +27,7 @@ import sim.buffers
 from model.checkpoint import WEIGHTS_FILE
 from relabel import RelabelBuffer
 from service.batching import ActBatcher, Batcher
+from service.bulk import BulkInference, LaneInference
 from service.errors import ServiceError, bad_input
 from service.metrics import Metrics
 from service.rollout_pool import ProcessWorker, RolloutPool, RolloutWorker, WorkerCommand, WorkerStartError
@@ -60,6 +61,7 @@ class ServiceState:
     (a forward pass of ~0.1 ms per batch; a lone request of a few rows runs on the event loop instead, see
     service/batching.py), `bulk_lane` everything else (reward relabelling on the buffer,
     goals, tracking, /value, rollout planning), and rollouts run in rollout workers (service/rollout_pool.py).
+    Bulk inference (`bulk`, service/bulk.py) runs on the bulk lane, or on Ray actors under Ray.
     One thread each: the backend's scratch MjData is not thread-safe (only the bulk lane touches it), and
     with torch at one intra-op thread per lane (`Settings.torch_threads`) the two lanes fill two cores
     without oversubscribing them; torch and numpy release the GIL in the heavy part of each call. (A shorter
@@ -77,6 +79,7 @@ class ServiceState:
     act_lane: ThreadPoolExecutor  # the /act and WebSocket forward passes, nothing else
     bulk_lane: ThreadPoolExecutor  # inference, /value, request-side sim conversions, rollout planning
     z_cache: ZCache  # z of rewards relabelled on the buffer
+    bulk: BulkInference  # inference calls: on the bulk lane, or on Ray actors (engine ray, `bulk_actors`)
     batcher: Batcher  # /act and the WebSocket stream, on the act lane
     rollouts: RolloutPool  # workers (processes, or Ray actors), each with its own model, simulator and recorder
 
@@ -87,9 +90,11 @@ class ServiceState:
         metrics: Metrics,
         make_batcher: Callable[[ServiceState], Batcher] | None = None,
         make_rollout_worker: Callable[[WorkerCommand], RolloutWorker] = ProcessWorker,
+        make_bulk: Callable[[ServiceState], BulkInference] | None = None,
     ) -> None:
-        """`make_batcher(self)` replaces the /act micro-batcher (Ray Serve's batching on that engine), and
-        `make_rollout_worker(command)` the rollout worker processes (Ray actors on that engine)."""
+        """`make_batcher(self)` replaces the /act micro-batcher (Ray Serve's batching on that engine),
+        `make_rollout_worker(command)` the rollout worker processes (Ray actors on that engine), and
+        `make_bulk(self)` the bulk lane's inference (Ray actors)."""
         self.settings = settings
         self.model = checkpoint.model
         self.backend = checkpoint.backend
@@ -111,6 +116,7 @@ class ServiceState:
                 metrics.record_batch,
             )
         )
+        self.bulk = make_bulk(self) if make_bulk else LaneInference(self, self.bulk_lane, metrics.record_bulk_call)
         command = WorkerCommand(
             str(checkpoint.path.resolve()), settings.device, self.backend.spec(), settings.torch_threads
         )
@@ -119,15 +125,21 @@ class ServiceState:
         )
 
     async def start(self) -> None:
-        """Start the rollout workers (waiting until they have loaded), then the batcher's consumers."""
+        """Start the rollout workers and the bulk inference (waiting until they have loaded), then the
+        batcher's consumers."""
         try:
             await self.rollouts.start()
         except WorkerStartError as error:
             raise StartupError(str(error)) from None
+        try:
+            await self.bulk.start()
+        except WorkerStartError as error:
+            await self.rollouts.close()
+            raise StartupError(str(error)) from None
         self.batcher.start()
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
-        """`fn(*args)` on the bulk lane; the model's ValueErrors (bad input it caught) become 422s."""
+        """`fn(*args)` on the bulk lane, here (rollout planning; inference goes through `bulk`); the model's ValueErrors (bad input it caught) become 422s."""
         try:
             return await asyncio.get_running_loop().run_in_executor(self.bulk_lane, fn, *args)
         except ValueError as error:
@@ -136,6 +148,7 @@ class ServiceState:
     async def close(self) -> None:
         await self.batcher.stop()
         await self.rollouts.close()
+        await self.bulk.close()
         for lane in (self.act_lane, self.bulk_lane):
             lane.shutdown(wait=True, cancel_futures=True)
 

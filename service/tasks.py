@@ -1,9 +1,11 @@
 """Task descriptions to z: reward (samples or a spec on the cached buffer), goal, tracking, and rollout plans.
 
-Plain functions over the loaded state, run on its bulk lane; /infer/* answers them and /rollout plans its
-rollout with `plan_rollout` (the task as z, every limit checked) before a worker process simulates it.
-Dimension checks happen here, against the model and backend. z of a reward relabelled on the buffer is cached
-(`ServiceState.z_cache`): the buffer is frozen, so the same spec and inference arguments always give the same z.
+Plain functions over the loaded resources (`service.bulk.Resources`), run by bulk inference (the bulk lane, or
+a Ray actor: `state.bulk`); /infer/* answers them and /rollout plans its rollout with `plan_rollout` (the task
+as z, every limit checked, on the replica's lane) before a worker simulates it. Dimension checks happen here,
+against the model and backend. z of a reward relabelled on the buffer is cached in the replica
+(`ServiceState.z_cache`, in front of bulk inference): the buffer is frozen, so the same spec and inference
+arguments always give the same z.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 
 import sim
 from service import library
+from service.bulk import Resources
 from service.deps import check_rows, check_width, to_numpy
 from service.errors import bad_input
 from service.rollouts import RolloutPlan
@@ -33,7 +36,7 @@ class InferredZ:
     source: str | None = None
 
 
-def reward_from_samples(state: ServiceState, samples: RewardSamples, how: RewardInference) -> InferredZ:
+def reward_from_samples(state: Resources, samples: RewardSamples, how: RewardInference) -> InferredZ:
     model = state.model
     next_obs = check_width(samples.next_obs, model.obs_dim, "samples.next_obs")
     check_rows(next_obs, state.settings.max_samples, "samples.next_obs")
@@ -91,28 +94,30 @@ def cached_reward(state: ServiceState, task: BufferTask) -> InferredZ | None:
     return state.z_cache.get(task.key)
 
 
-def reward_on_buffer(state: ServiceState, task: BufferTask) -> InferredZ:
-    """z of `task`: from the cache, or relabelled (on the bulk lane) and cached."""
-    buffer, how = state.buffer, task.how
-
-    def infer() -> InferredZ:
-        try:
-            z, used = buffer.infer(
-                task.reward, task.method, ridge=how.ridge, num_samples=task.num_samples, seed=how.seed
-            )
-        except ValueError as error:
-            raise bad_input(str(error)) from None
-        z.setflags(write=False)  # cached: shared by every later answer
-        return InferredZ(z, task.method, used, "buffer")
-
-    return state.z_cache.get_or_compute(task.key, infer)
+def relabel(state: Resources, spec: dict, how: RewardInference, num_samples: int) -> InferredZ:
+    """z of the reward `spec` (canonical: `BufferTask.reward.spec`) relabelling `num_samples` buffer states:
+    the bulk call (a spec travels to an actor, a parsed reward need not pickle)."""
+    reward, method = library.reward(spec, state.backend), how.resolved_method
+    try:
+        z, used = state.buffer.infer(reward, method, ridge=how.ridge, num_samples=num_samples, seed=how.seed)
+    except ValueError as error:
+        raise bad_input(str(error)) from None
+    z.setflags(write=False)  # cached: shared by every later answer
+    return InferredZ(z, method, used, "buffer")
 
 
-def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> InferredZ:
-    return reward_on_buffer(state, buffer_task(state, spec, how))
+async def reward_on_buffer(state: ServiceState, task: BufferTask) -> InferredZ:
+    """z of `task`: from the cache, or relabelled by bulk inference and cached."""
+    return await state.z_cache.get_or_compute(
+        task.key, lambda: state.bulk.run(relabel, task.reward.spec, task.how, task.num_samples)
+    )
 
 
-def goal(state: ServiceState, request: GoalRequest) -> InferredZ:
+async def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> InferredZ:
+    return await reward_on_buffer(state, buffer_task(state, spec, how))
+
+
+def goal(state: Resources, request: GoalRequest) -> InferredZ:
     model, backend = state.model, state.backend
     if request.pose is not None:
         qpos, qvel = library.pose(request.pose, backend)
@@ -131,9 +136,7 @@ def goal(state: ServiceState, request: GoalRequest) -> InferredZ:
     return InferredZ(z[0] if obs.ndim == 1 else z, "goal")
 
 
-def tracking_observations(
-    state: ServiceState, request: TrackingRequest
-) -> tuple[np.ndarray, library.motions.Clip | None]:
+def tracking_observations(state: Resources, request: TrackingRequest) -> tuple[np.ndarray, library.motions.Clip | None]:
     """The target observations, one per control step, and the clip resampled to the control rate (if any)."""
     backend, limit = state.backend, state.settings.max_clip_frames
     if request.obs is not None:
@@ -153,7 +156,7 @@ def tracking_observations(
     return backend.observations_from_states(clip.qpos, clip.qvel)[1:], clip
 
 
-def tracking(state: ServiceState, request: TrackingRequest) -> InferredZ:
+def tracking(state: Resources, request: TrackingRequest) -> InferredZ:
     obs, _ = tracking_observations(state, request)
     return InferredZ(to_numpy(state.model.infer_tracking(obs)), "tracking")
 
@@ -172,8 +175,9 @@ def _initial_state(state: ServiceState, body: RolloutRequest, clip: library.moti
     return (qpos, qvel.astype(np.float64))
 
 
-def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
-    """The rollout `body` asks for: its task as z (one row, or one per step), its length, start and score."""
+def plan_rollout(state: ServiceState, body: RolloutRequest, reward: InferredZ | None = None) -> RolloutPlan:
+    """The rollout `body` asks for: its task as z (one row, or one per step), its length, start and score;
+    `reward` is the z of `body.reward`, inferred beforehand (`reward_from_spec`: the cache, or bulk inference)."""
     model, clip, default_steps = state.model, None, DEFAULT_STEPS
     if body.z is not None:
         z = np.atleast_2d(check_width(body.z, model.z_dim, "z"))
@@ -181,10 +185,9 @@ def plan_rollout(state: ServiceState, body: RolloutRequest) -> RolloutPlan:
         if len(z) > 1:
             default_steps = len(z)
     elif body.reward is not None:
-        inferred = reward_from_spec(state, body.reward, RewardInference(weighted=body.weighted, method=body.method))
         z, task = (
-            inferred.z[None],
-            {"reward": body.reward, "method": inferred.method, "num_samples": inferred.num_samples},
+            reward.z[None],
+            {"reward": body.reward, "method": reward.method, "num_samples": reward.num_samples},
         )
     elif body.goal is not None:
         z = np.atleast_2d(goal(state, body.goal).z)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Hashable
+from collections.abc import Awaitable, Callable, Hashable
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -36,15 +36,16 @@ class ZCache:
         self.on_lookup(True)
         return value
 
-    def get_or_compute(self, key: Hashable, compute: Callable[[], T]) -> T:
-        """The cached answer for `key`, or `compute()` stored under it (computed outside the lock)."""
+    async def get_or_compute(self, key: Hashable, compute: Callable[[], Awaitable[T]]) -> T:
+        """The cached answer for `key`, or `await compute()` stored under it (computed outside the lock, on
+        the bulk lane or an actor)."""
         with self._lock:
             if key in self._entries:
                 self._entries.move_to_end(key)
                 self.on_lookup(True)
                 return self._entries[key]  # type: ignore[return-value]
         self.on_lookup(False)
-        value = compute()
+        value = await compute()
         if self.size > 0:
             with self._lock:
                 self._entries[key] = value

@@ -10,6 +10,7 @@ from bfm_client import codec
 from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
+from service.bulk import Resources
 from service.deps import check_match, check_rows, check_width, to_numpy
 from service.errors import ServiceError, bad_input
 from service.schemas import ActRequest, ActResponse, StreamFrame, ValueRequest, ValueResponse
@@ -20,11 +21,11 @@ router = APIRouter(tags=["act"], route_class=WireRoute)
 State = Annotated[ServiceState, Depends(get_state)]
 
 
-def _checked_obs(state: ServiceState, obs: np.ndarray, name: str = "obs") -> np.ndarray:
+def _checked_obs(state: Resources, obs: np.ndarray, name: str = "obs") -> np.ndarray:
     return check_rows(check_width(obs, state.model.obs_dim, name), state.settings.max_batch, name)
 
 
-def _checked_z(state: ServiceState, z: np.ndarray, rows: int, name: str = "z") -> np.ndarray:
+def _checked_z(state: Resources, z: np.ndarray, rows: int, name: str = "z") -> np.ndarray:
     return check_match(check_width(z, state.model.z_dim, name), rows, name)
 
 
@@ -51,7 +52,7 @@ async def act(request: Request, body: ActRequest, state: State):
     return respond(request, {"action": await _act(state, body.obs, body.z, body.mean)})
 
 
-def _q_values(state: ServiceState, body: ValueRequest) -> np.ndarray | float:
+def _q_values(state: Resources, body: ValueRequest) -> np.ndarray | float:
     model = state.model
     obs = _checked_obs(state, body.obs)
     n = 1 if obs.ndim == 1 else len(obs)
@@ -68,7 +69,7 @@ def _q_values(state: ServiceState, body: ValueRequest) -> np.ndarray | float:
     "/value", response_model=ValueResponse, summary="Q(s, a; z_policy, z_reward) to rank behaviours for a task"
 )
 async def value(request: Request, body: ValueRequest, state: State):
-    return respond(request, {"q": await state.run(_q_values, state, body)})
+    return respond(request, {"q": await state.bulk.run(_q_values, body)})
 
 
 class _StreamState:

@@ -25,20 +25,20 @@ def _answer(request: Request, inferred: tasks.InferredZ, **extra) -> object:
 @router.post("/reward", response_model=ZResponse, summary="z for a reward: your samples, or a named/composed reward")
 async def infer_reward(request: Request, body: InferRewardRequest, state: State):
     if body.samples is not None:
-        inferred = await state.run(tasks.reward_from_samples, state, body.samples, body)
+        inferred = await state.bulk.run(tasks.reward_from_samples, body.samples, body)
     else:
         task = tasks.buffer_task(state, body.reward, body)
-        # A hit is answered here, on the event loop: no hop to the bulk lane, no wait behind its queue.
-        inferred = tasks.cached_reward(state, task) or await state.run(tasks.reward_on_buffer, state, task)
+        # A hit is answered here, on the event loop: no hop to bulk inference, no wait behind its queue.
+        inferred = tasks.cached_reward(state, task) or await tasks.reward_on_buffer(state, task)
     return _answer(request, inferred)
 
 
 @router.post("/goal", response_model=ZResponse, summary="z for a goal: a pose name, qpos or an observation")
 async def infer_goal(request: Request, body: GoalRequest, state: State):
-    return _answer(request, await state.run(tasks.goal, state, body))
+    return _answer(request, await state.bulk.run(tasks.goal, body))
 
 
 @router.post("/tracking", response_model=ZResponse, summary="one z per control step to track a motion")
 async def infer_tracking(request: Request, body: TrackingRequest, state: State):
-    inferred = await state.run(tasks.tracking, state, body)
+    inferred = await state.bulk.run(tasks.tracking, body)
     return _answer(request, inferred, steps=len(inferred.z), control_dt=state.backend.control_dt)

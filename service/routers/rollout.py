@@ -16,7 +16,7 @@ from starlette.types import Receive, Scope, Send
 from service import tasks
 from service.errors import ServiceError
 from service.rollout_pool import RolloutJob
-from service.schemas import RolloutRequest
+from service.schemas import RewardInference, RolloutRequest
 from service.state import ServiceState, get_state
 from service.wire import WireRoute, wants_msgpack
 
@@ -79,7 +79,11 @@ async def _recording(request: Request, job: RolloutJob) -> Response:
     response_class=StreamingResponse,
 )
 async def rollout(request: Request, body: RolloutRequest, state: State) -> Any:
-    plan = await state.run(tasks.plan_rollout, state, body)
+    reward = None
+    if body.reward is not None:  # relabelled as /infer/reward relabels it: the cache, or bulk inference
+        how = RewardInference(weighted=body.weighted, method=body.method)
+        reward = await tasks.reward_from_spec(state, body.reward, how)
+    plan = await state.run(tasks.plan_rollout, state, body, reward)
     transport = "rrd" if body.format == "rrd" else "msgpack" if wants_msgpack(request) else "jsonl"
     job = state.rollouts.submit(plan, transport)  # before the response starts: a full pool is still a clean 503
     if transport == "rrd":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 import numpy as np
 import pytest
 from bfm_client import codec
@@ -85,24 +87,33 @@ def test_the_cache_is_a_bounded_lru():
     cache = ZCache(2, seen.append)
     computed: list[str] = []
 
-    def value(key: str):
-        return lambda: computed.append(key) or key.upper()
+    def get(key: str) -> str:
+        async def compute() -> str:
+            computed.append(key)
+            return key.upper()
 
-    assert [cache.get_or_compute(k, value(k)) for k in "abab"] == ["A", "B", "A", "B"]
+        return asyncio.run(cache.get_or_compute(key, compute))
+
+    assert [get(k) for k in "abab"] == ["A", "B", "A", "B"]
     assert computed == ["a", "b"] and seen == [False, False, True, True]
-    cache.get_or_compute("a", value("a"))  # a is now the most recent, so c evicts b
-    cache.get_or_compute("c", value("c"))
+    get("a")  # a is now the most recent, so c evicts b
+    get("c")
     assert len(cache) == 2
-    cache.get_or_compute("a", value("a"))
-    cache.get_or_compute("b", value("b"))
+    get("a")
+    get("b")
     assert computed == ["a", "b", "c", "b"]
 
 
 def test_a_cache_of_size_zero_computes_every_time():
     computed = []
     cache = ZCache(0)
+
+    async def compute() -> int:
+        computed.append(1)
+        return 1
+
     for _ in range(3):
-        cache.get_or_compute("k", lambda: computed.append(1) or 1)
+        asyncio.run(cache.get_or_compute("k", compute))
     assert len(computed) == 3 and len(cache) == 0
 
 
@@ -111,6 +122,6 @@ def test_a_cached_z_cannot_be_changed_by_its_reader(server):
     from service.schemas import RewardInference
 
     state = server.app.state.service
-    inferred = tasks.reward_from_spec(state, {"name": "stand"}, RewardInference())
+    inferred = asyncio.run(tasks.reward_from_spec(state, {"name": "stand"}, RewardInference()))
     with pytest.raises(ValueError, match="read-only"):
         inferred.z[0] = 1.0

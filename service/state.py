@@ -139,7 +139,8 @@ class ServiceState:
         self.batcher.start()
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
-        """`fn(*args)` on the bulk lane, here (rollout planning; inference goes through `bulk`); the model's ValueErrors (bad input it caught) become 422s."""
+        """`fn(*args)` on the bulk lane, in this replica (rollout planning: inference goes through `bulk`);
+        the model's ValueErrors (bad input it caught) become 422s."""
         try:
             return await asyncio.get_running_loop().run_in_executor(self.bulk_lane, fn, *args)
         except ValueError as error:

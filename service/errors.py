@@ -22,6 +22,9 @@ class ServiceError(Exception):
         self.detail = detail
         self.headers = headers
 
+    def __reduce__(self):  # pickled whole: a Ray actor raises it, the replica answers it
+        return type(self), (self.status, self.detail, self.headers)
+
 
 def bad_input(detail: str) -> ServiceError:
     """The request is well-formed but cannot be served as asked (wrong shape, unknown name, ...)."""

@@ -102,15 +102,18 @@ def relabel(state: Resources, spec: dict, how: RewardInference, num_samples: int
         z, used = state.buffer.infer(reward, method, ridge=how.ridge, num_samples=num_samples, seed=how.seed)
     except ValueError as error:
         raise bad_input(str(error)) from None
-    z.setflags(write=False)  # cached: shared by every later answer
     return InferredZ(z, method, used, "buffer")
 
 
 async def reward_on_buffer(state: ServiceState, task: BufferTask) -> InferredZ:
     """z of `task`: from the cache, or relabelled by bulk inference and cached."""
-    return await state.z_cache.get_or_compute(
-        task.key, lambda: state.bulk.run(relabel, task.reward.spec, task.how, task.num_samples)
-    )
+
+    async def infer() -> InferredZ:
+        inferred = await state.bulk.run(relabel, task.reward.spec, task.how, task.num_samples)
+        inferred.z.setflags(write=False)  # cached: shared by every later answer
+        return inferred
+
+    return await state.z_cache.get_or_compute(task.key, infer)
 
 
 async def reward_from_spec(state: ServiceState, spec: dict, how: RewardInference) -> InferredZ:

@@ -28,13 +28,16 @@ def run(settings: Settings) -> int:
     joined = settings.ray_address or os.environ.get("RAY_ADDRESS")  # None: ray.init starts a local instance
     ray.init(address=settings.ray_address)  # replicas' logs (requests, errors) come to this console
     per_replica = settings.replica_cpus + settings.rollout_workers * settings.rollout_actor_cpus
+    per_replica += settings.bulk_actors * settings.bulk_actor_cpus
     needed, cpus = settings.replicas * per_replica, ray.cluster_resources().get("CPU", 0.0)
     if needed > cpus:  # Serve would wait for the missing CPUs forever (or for an autoscaler to add nodes)
         print(
             f"bfm-serve: {settings.replicas} replicas x ({settings.replica_cpus} + {settings.rollout_workers} "
-            f"rollout actors x {settings.rollout_actor_cpus}) CPUs need {needed:g} CPUs, Ray has {cpus:g}"
+            f"rollout actors x {settings.rollout_actor_cpus} + {settings.bulk_actors} bulk actors x "
+            f"{settings.bulk_actor_cpus}) CPUs need {needed:g} CPUs, Ray has {cpus:g}"
             + (
-                ": lower --replicas, --replica-cpus, --rollout-workers or --rollout-actor-cpus"
+                ": lower --replicas, --replica-cpus, --rollout-workers, --rollout-actor-cpus, --bulk-actors "
+                "or --bulk-actor-cpus"
                 if joined is None
                 else " now (waiting for more)"
             ),

@@ -42,6 +42,12 @@ CALLS = 4  # run, take, cancel and the liveness watch, at once
 log = logging.getLogger("service")
 
 
+def detached(method, *args):
+    """`method.remote(*args)` outside the calling request's context: Serve cancels every task that a cancelled
+    request (its client gone) started, and the actors and their calls are the replica's, not the request's."""
+    return contextvars.Context().run(method.remote, *args)
+
+
 class QueueChannel:
     """The actor's end: a bounded queue of framed messages, and cancellation by job number (calls to a
     threaded actor may arrive in any order, so a CANCEL may come before its job, or after the next began)."""
@@ -120,27 +126,20 @@ class ActorWorker:
         self.pid: int | None = None
         self.dead = False
         actor = _Remote.options(name=actor_name, namespace=NAMESPACE, num_cpus=cpus, max_concurrency=CALLS)
-        self._actor = self._submit(actor, dataclasses.asdict(command))  # a replacement starts in a request
+        self._actor = detached(actor, dataclasses.asdict(command))  # a replacement starts in a request
         self._jobs = 0
         self._buffer = bytearray()
         self._ready: asyncio.Future | None = None
         self._take: asyncio.Task | None = None  # the next batch of messages, asked for ahead (after the last
         # job's END it waits in the actor for the next job's first)
         self._run: ray.ObjectRef | None = None  # kept until the next job (its errors surface through take)
-        watch = self._submit(self._actor.lives).future()
+        watch = detached(self._actor.lives).future()
         watch.add_done_callback(lambda _: setattr(self, "dead", True))
         self._watch = watch
 
-    @staticmethod
-    def _submit(method, *args):
-        """`method.remote(*args)` outside the calling request's context: Serve cancels every task that a
-        cancelled request (its client gone) started, and the actor and its calls are the pool's, not the
-        request's (`abandon()` ends a job)."""
-        return contextvars.Context().run(method.remote, *args)
-
     async def _call(self, method, *args):
         try:
-            return await self._submit(method, *args)
+            return await detached(method, *args)
         except RayError as error:
             self.dead = True
             lines = str(error).strip().splitlines()
@@ -155,9 +154,9 @@ class ActorWorker:
     def send(self, kind: bytes, payload: bytes = b"") -> None:
         if kind == JOB:
             self._jobs += 1
-            self._run = self._submit(self._actor.run, self._jobs, payload)
+            self._run = detached(self._actor.run, self._jobs, payload)
         elif kind == CANCEL:
-            self._submit(self._actor.cancel, self._jobs)
+            detached(self._actor.cancel, self._jobs)
 
     async def receive(self) -> tuple[bytes, bytes]:
         while True:

@@ -3,9 +3,10 @@
 Each replica builds the app itself (an ingress builder function, evaluated in the replica) and Serve runs its
 lifespan there, so every replica loads the checkpoint once and holds its own model and buffer cache; its
 rollout pool's workers are Ray actors (service/engines/ray_rollouts.py) that Ray places anywhere in the
-cluster. /act is batched by Serve's `@serve.batch` over the requests one replica receives, when a request
-has others to share a pass with. Serve's proxy spreads requests over the replicas and passes streams (JSON
-Lines, .rrd, the WebSocket) through as they are written.
+cluster, and so, with `bulk_actors`, is its bulk inference (service/engines/ray_bulk.py). /act is batched by
+Serve's `@serve.batch` over the requests one replica receives, when a request has others to share a pass with.
+Serve's proxy spreads requests over the replicas and passes streams (JSON Lines, .rrd, the WebSocket) through
+as they are written.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from ray import serve
 from ray.serve import Application
 
 from service.deps import to_numpy
+from service.engines.ray_bulk import actor_inference
 from service.engines.ray_rollouts import actor_workers
 from service.main import create_app
 from service.replica import process_name
@@ -106,6 +108,7 @@ def deployment(settings: Settings, replicas: int = 1, replica_cpus: float = 1.0)
             replica=replica,
             make_batcher=ServeActBatcher,
             make_rollout_worker=actor_workers(settings.rollout_actor_cpus),
+            make_bulk=actor_inference if settings.bulk_actors else None,  # 0: the replica's own bulk lane
         )
 
     return serve.deployment(

@@ -1,0 +1,140 @@
+"""Bulk inference on Ray actors (`--engine ray --bulk-actors N`): the `service.bulk.BulkInference` of a replica
+whose calls (z from rewards, goals and motions, /value) run on a pool of actors anywhere in the cluster.
+
+Each actor loads the served checkpoint with the replica's own `load_checkpoint` (model, backend, inference
+buffer with its B(s') and reward states) and runs the very functions the bulk lane runs (service/tasks.py),
+one call at a time (the backend's scratch MjData is not thread-safe), at the replica's torch threads; a call
+goes to the actor with the fewest calls outstanding. An error the function raises travels back whole and
+answers as on the bulk lane (a ServiceError as it is, a ValueError as a 422). A dead actor is replaced when a
+call meets it, and that call runs again on the replacement (inference has no side effects).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import uuid
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import ray
+from ray.exceptions import RayActorError, RayError, RayTaskError
+
+from service.bulk import Loaded
+from service.engines.ray_rollouts import NAMESPACE, detached
+from service.errors import ServiceError, bad_input
+from service.replica import process_name
+from service.rollout_pool import WorkerStartError
+from service.settings import Settings
+from service.state import ServiceState, load_checkpoint
+
+T = TypeVar("T")
+
+
+class BulkActor:
+    """The Ray actor: the served checkpoint, loaded when the actor starts, and `run` for any bulk call."""
+
+    def __init__(self, settings: Settings) -> None:
+        checkpoint = load_checkpoint(settings)  # ends with torch at settings.torch_threads, as in the replica
+        self._resources = Loaded(settings, checkpoint.model, checkpoint.backend, checkpoint.buffer)
+
+    def where(self) -> str:
+        """host:pid of the actor's process (answered once it has loaded)."""
+        return process_name()
+
+    def run(self, fn: Callable[..., T], args: tuple) -> T:
+        return fn(self._resources, *args)
+
+
+_Remote = ray.remote(BulkActor)
+
+
+def _last_line(error: Exception) -> str:
+    lines = str(error).strip().splitlines()
+    return lines[-1] if lines else type(error).__name__
+
+
+class PooledActor:
+    """One actor of the pool: its handle, its name (in bfm_bulk_calls_total) and its calls outstanding."""
+
+    def __init__(self, settings: Settings, cpus: float) -> None:
+        actor_name = f"bfm-bulk-{uuid.uuid4().hex[:12]}"
+        self.name = f"actor:{actor_name}"
+        self.calls = 0
+        self.handle = detached(_Remote.options(name=actor_name, namespace=NAMESPACE, num_cpus=cpus), settings)
+        self.ready = asyncio.ensure_future(detached(self.handle.where))  # shared by every caller
+        self.ready.add_done_callback(lambda done: done.cancelled() or done.exception())  # seen, if none awaits
+
+    def stop(self) -> None:
+        self.ready.cancel()
+        with contextlib.suppress(RayError):  # already gone
+            ray.kill(self.handle, no_restart=True)
+
+
+class ActorInference:
+    """`count` bulk actors of `cpus` each, started with the replica and ended with it."""
+
+    def __init__(self, settings: Settings, count: int, cpus: float, on_call: Callable[[str], None]) -> None:
+        self._settings = settings
+        self._count = count
+        self._cpus = cpus
+        self._on_call = on_call
+        self._actors: list[PooledActor] = []
+
+    def _spawn(self) -> PooledActor:
+        return PooledActor(self._settings, self._cpus)
+
+    async def start(self) -> None:
+        """Start every actor and wait until each has loaded; one that cannot is a WorkerStartError saying why."""
+        self._actors = [self._spawn() for _ in range(self._count)]
+        try:
+            await asyncio.gather(*(actor.ready for actor in self._actors))
+        except RayError as error:
+            await self.close()
+            raise WorkerStartError(f"a bulk inference actor could not load: {_last_line(error)}") from None
+
+    async def run(self, fn: Callable[..., T], *args: Any) -> T:
+        for attempt in range(2):
+            actor = self._least_busy()
+            actor.calls += 1
+            try:
+                await asyncio.shield(actor.ready)
+                result = await detached(actor.handle.run, fn, args)
+            except RayTaskError as error:  # the function raised: answer as the bulk lane would
+                if isinstance(error.cause, ServiceError):
+                    raise error.cause from None
+                if isinstance(error.cause, ValueError):
+                    raise bad_input(str(error.cause)) from None
+                raise
+            except RayActorError as error:  # died (before or during this call): run it again on a fresh one
+                self._replace(actor)
+                if attempt:
+                    raise ServiceError(
+                        503, f"bulk inference actors keep dying: {_last_line(error)}", headers={"Retry-After": "1"}
+                    ) from None
+                continue
+            finally:
+                actor.calls -= 1
+            self._on_call(actor.name)
+            return result
+        raise AssertionError("unreachable")
+
+    def _least_busy(self) -> PooledActor:
+        return min(self._actors, key=lambda candidate: candidate.calls)
+
+    def _replace(self, dead: PooledActor) -> None:
+        """A fresh actor in place of `dead` (once: concurrent callers that met the same death share it)."""
+        if dead in self._actors:
+            dead.stop()
+            self._actors[self._actors.index(dead)] = self._spawn()
+
+    async def close(self) -> None:
+        for actor in self._actors:
+            actor.stop()
+        self._actors.clear()
+
+
+def actor_inference(state: ServiceState) -> ActorInference:
+    """`make_bulk` of the Ray engine: the replica's settings decide how many actors, and their CPUs."""
+    settings = state.settings
+    return ActorInference(settings, settings.bulk_actors, settings.bulk_actor_cpus, state.metrics.record_bulk_call)

@@ -103,7 +103,13 @@ class ServiceState:
         self.checkpoint_sha256 = checkpoint.sha256
         self.metrics = metrics
         self.act_lane = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-act")
-        self.bulk_lane = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-bulk")
+        # torch's thread count binds only the thread that sets it (OpenMP's is per thread): the lane's own.
+        self.bulk_lane = ThreadPoolExecutor(
+            max_workers=1,
+            thread_name_prefix="bfm-bulk",
+            initializer=torch.set_num_threads,
+            initargs=(settings.torch_threads,),
+        )
         self.z_cache = ZCache(settings.z_cache_size, metrics.record_z_lookup)
         self.batcher = (
             make_batcher(self)

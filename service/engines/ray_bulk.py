@@ -3,10 +3,11 @@ whose calls (z from rewards, goals and motions, /value) run on a pool of actors 
 
 Each actor loads the served checkpoint with the replica's own `load_checkpoint` (model, backend, inference
 buffer with its B(s') and reward states) and runs the very functions the bulk lane runs (service/tasks.py),
-one call at a time (the backend's scratch MjData is not thread-safe), at the replica's torch threads; a call
-goes to the actor with the fewest calls outstanding. An error the function raises travels back whole and
-answers as on the bulk lane (a ServiceError as it is, a ValueError as a 422). A dead actor is replaced when a
-call meets it, and that call runs again on the replacement (inference has no side effects).
+one call at a time (the backend's scratch MjData is not thread-safe), at the bulk lane's torch threads (so the
+answers are the lane's, bit for bit); a call goes to the actor with the fewest calls outstanding. An error the
+function raises travels back whole and answers as on the bulk lane (a ServiceError as it is, a ValueError as a
+422). A dead actor is replaced when a call meets it, and that call runs again on the replacement (inference has
+no side effects).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 import ray
+import torch
 from ray.exceptions import RayActorError, RayError, RayTaskError
 
 from service.bulk import Loaded
@@ -35,7 +37,7 @@ class BulkActor:
     """The Ray actor: the served checkpoint, loaded when the actor starts, and `run` for any bulk call."""
 
     def __init__(self, settings: Settings) -> None:
-        checkpoint = load_checkpoint(settings)  # ends with torch at settings.torch_threads, as in the replica
+        checkpoint = load_checkpoint(settings)
         self._resources = Loaded(settings, checkpoint.model, checkpoint.backend, checkpoint.buffer)
 
     def where(self) -> str:
@@ -43,6 +45,8 @@ class BulkActor:
         return process_name()
 
     def run(self, fn: Callable[..., T], args: tuple) -> T:
+        # In the thread that computes, as the bulk lane's initializer does: the same threads, the same bits.
+        torch.set_num_threads(self._resources.settings.torch_threads)
         return fn(self._resources, *args)
 
 

@@ -1,10 +1,12 @@
 """Ray Serve specifics: the deploy configs build the app, two replicas share load and survive losing one, the CLI,
-rollouts on Ray actors (uvicorn's frames, a dead actor replaced), /act batching that spares a lone request."""
+rollouts on Ray actors (uvicorn's frames, a dead actor replaced), /act batching that spares a lone request, bulk
+inference on Ray actors (uvicorn's bits and errors, the cache in front, a dead actor replaced)."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -19,7 +21,8 @@ import httpx
 import numpy as np
 import pytest
 import yaml
-from service_helpers import default_settings, f32
+from bfm_client import codec
+from service_helpers import default_settings, f32, post_msgpack
 from test_service_rollout import frames_and_summary, send_post, wait_until
 
 pytest.importorskip("ray", reason="needs the ray extra: pip install -e '.[ray]'")
@@ -363,3 +366,102 @@ def test_an_actor_s_channel_cancels_by_job_number_and_takes_a_few_messages_at_a_
     assert kinds(channel.take()) == [DATA] * ray_rollouts.TAKE_MESSAGES
     assert kinds(channel.take()) == [DATA] * (6 - ray_rollouts.TAKE_MESSAGES) + [END]  # a job's take ends at its END
     assert kinds(channel.take()) == [DATA]
+
+
+BULK_CALLS = "bfm_bulk_calls_total"
+
+
+@pytest.fixture(scope="module")
+def bulk(ray_serve, tiny_checkpoint):
+    """An app whose bulk inference runs on one Ray actor."""
+    settings = default_settings(tiny_checkpoint).model_copy(
+        update={"rollout_workers": 1, "bulk_actors": 1, "bulk_actor_cpus": 0.1}
+    )
+    with ray_serve.serve_app(settings, "bulk") as server:
+        yield server
+
+
+def _bulk_calls(server, client: httpx.Client) -> dict[str, float]:
+    """bfm_bulk_calls_total by worker."""
+    text = client.get(f"{server.url}/metrics").text
+    return {
+        worker: float(count)
+        for worker, count in re.findall(rf'^{BULK_CALLS}\{{[^}}]*worker="([^"]+)"[^}}]*\}} (\S+)$', text, re.MULTILINE)
+    }
+
+
+def _the_one_actor_that_ran(before: dict, after: dict, ray) -> str:
+    ran = {worker: after[worker] - before.get(worker, 0.0) for worker in after if after[worker] != before.get(worker)}
+    assert len(ran) == 1 and next(iter(ran.values())) == 1, ran
+    (worker,) = ran
+    assert worker.startswith("actor:bfm-bulk-"), worker
+    ray.get_actor(worker.removeprefix("actor:"), namespace=ray_rollouts.NAMESPACE)  # a live actor of that name
+    return worker
+
+
+BODIES = [  # each names a reward no other test of this module asks for: the first answer is a cache miss
+    ("/infer/reward", {"reward": {"name": "move", "params": {"speed": 0.75}}}),
+    ("/infer/reward", {"reward": {"name": "move", "params": {"speed": 0.5}}, "method": "lstsq"}),
+    ("/infer/reward", {"reward": {"name": "spin", "params": {"speed": 0.5}}, "num_samples": 50, "seed": 3}),
+    ("/infer/goal", {"pose": "t_pose"}),
+    ("/infer/tracking", {"obs": f32(4, 67, seed=1).tolist()}),
+]
+
+
+@pytest.mark.parametrize(("route", "body"), BODIES, ids=["reward", "reward-lstsq", "reward-subset", "goal", "tracking"])
+def test_bulk_inference_runs_on_an_actor_bit_for_bit_as_on_uvicorn(bulk, server, ray_local, route, body):
+    """The actor loads the checkpoint as a replica does and runs the bulk lane's code: the same bits."""
+    with httpx.Client(timeout=120) as client:
+        before = _bulk_calls(bulk, client)
+        on_ray = post_msgpack(client, f"{bulk.url}{route}", body)
+        after = _bulk_calls(bulk, client)
+        on_uvicorn = post_msgpack(client, f"{server.url}{route}", body)
+        assert set(_bulk_calls(server, client)) == {"bulk-lane"}  # uvicorn's ran on its own lane
+    assert on_ray.status_code == on_uvicorn.status_code == 200, on_ray.text
+    _the_one_actor_that_ran(before, after, ray_local)
+    ray_answer, uvicorn_answer = codec.unpackb(on_ray.content), codec.unpackb(on_uvicorn.content)
+    assert ray_answer["z"].dtype == np.float32 and ray_answer["z"].tobytes() == uvicorn_answer["z"].tobytes()
+    assert {k: v for k, v in ray_answer.items() if k != "z"} == {k: v for k, v in uvicorn_answer.items() if k != "z"}
+
+
+def test_a_cached_z_never_calls_the_actor(bulk):
+    body = {"reward": {"name": "move", "params": {"speed": 1.75}}}
+    with httpx.Client(base_url=bulk.url, timeout=120) as client:
+        first = client.post("/infer/reward", json=body)
+        before, hits = _bulk_calls(bulk, client), bulk.metric("bfm_z_cache_lookups_total", client, '{result="hit"}')
+        again = client.post("/infer/reward", json=body)
+        assert again.status_code == first.status_code == 200 and again.json() == first.json()
+        assert _bulk_calls(bulk, client) == before
+        assert bulk.metric("bfm_z_cache_lookups_total", client, '{result="hit"}') == hits + 1
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"reward": {"name": "head_height", "params": {"low": 1000.0, "margin": 0.01}}},  # zero on the buffer
+        {"reward": {"name": "move", "params": {"speeed": 1.0}}},  # a bad spec
+        {"samples": {"next_obs": [[0.0] * 67], "reward": [0.0]}},  # all-zero samples, refused on the actor
+    ],
+    ids=["zero-on-the-buffer", "bad-spec", "zero-samples"],
+)
+def test_an_actor_s_refusal_answers_as_uvicorn_s(bulk, server, body):
+    with httpx.Client(timeout=120) as client:
+        on_ray = client.post(f"{bulk.url}/infer/reward", json=body)
+        on_uvicorn = client.post(f"{server.url}/infer/reward", json=body)
+    assert on_ray.status_code == on_uvicorn.status_code == 422
+    assert on_ray.json() == on_uvicorn.json()
+
+
+def test_a_killed_bulk_actor_is_replaced_and_the_call_answers(bulk, ray_local):
+    with httpx.Client(base_url=bulk.url, timeout=120) as client:
+        before = _bulk_calls(bulk, client)
+        assert (
+            client.post("/infer/reward", json={"reward": {"name": "spin", "params": {"speed": 1.5}}}).status_code == 200
+        )
+        first = _the_one_actor_that_ran(before, _bulk_calls(bulk, client), ray_local)
+        handle = ray_local.get_actor(first.removeprefix("actor:"), namespace=ray_rollouts.NAMESPACE)
+        os.kill(int(ray_local.get(handle.where.remote(), timeout=60).rsplit(":", 1)[1]), signal.SIGKILL)
+        before = _bulk_calls(bulk, client)
+        answer = client.post("/infer/reward", json={"reward": {"name": "spin", "params": {"speed": 2.5}}})
+        assert answer.status_code == 200, answer.text
+        assert _the_one_actor_that_ran(before, _bulk_calls(bulk, client), ray_local) != first

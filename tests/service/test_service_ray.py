@@ -399,16 +399,24 @@ def _the_one_actor_that_ran(before: dict, after: dict, ray) -> str:
     return worker
 
 
-BODIES = [  # each names a reward no other test of this module asks for: the first answer is a cache miss
-    ("/infer/reward", {"reward": {"name": "move", "params": {"speed": 0.75}}}),
-    ("/infer/reward", {"reward": {"name": "move", "params": {"speed": 0.5}}, "method": "lstsq"}),
-    ("/infer/reward", {"reward": {"name": "spin", "params": {"speed": 0.5}}, "num_samples": 50, "seed": 3}),
-    ("/infer/goal", {"pose": "t_pose"}),
-    ("/infer/tracking", {"obs": f32(4, 67, seed=1).tolist()}),
-]
+BODIES = {  # each reward is one no other test of this module asks for: the first answer is a cache miss
+    "reward": ("/infer/reward", {"reward": {"name": "move", "params": {"speed": 0.75}}}),
+    "reward-lstsq": ("/infer/reward", {"reward": {"name": "move", "params": {"speed": 0.5}}, "method": "lstsq"}),
+    "reward-subset": ("/infer/reward", {"reward": {"name": "spin", "params": {"speed": 0.5}}, "num_samples": 50}),
+    "samples": ("/infer/reward", {"samples": {"next_obs": f32(8, 67, seed=2).tolist(), "reward": [1.0] * 8}}),
+    "goal": ("/infer/goal", {"pose": "t_pose"}),
+    "tracking": ("/infer/tracking", {"obs": f32(4, 67, seed=1).tolist()}),
+    "value": ("/value", {"obs": ACT["obs"], "action": [0.1] * 21, "z_policy": ACT["z"], "z_reward": ACT["z"]}),
+}
 
 
-@pytest.mark.parametrize(("route", "body"), BODIES, ids=["reward", "reward-lstsq", "reward-subset", "goal", "tracking"])
+def _bits(answer: httpx.Response) -> dict:
+    """A msgpack answer with every array as its dtype and bytes: equal means equal bit for bit."""
+    body = codec.unpackb(answer.content)
+    return {k: (v.dtype.str, v.tobytes()) if isinstance(v, np.ndarray) else v for k, v in body.items()}
+
+
+@pytest.mark.parametrize(("route", "body"), BODIES.values(), ids=BODIES.keys())
 def test_bulk_inference_runs_on_an_actor_bit_for_bit_as_on_uvicorn(bulk, server, ray_local, route, body):
     """The actor loads the checkpoint as a replica does and runs the bulk lane's code: the same bits."""
     with httpx.Client(timeout=120) as client:
@@ -419,9 +427,16 @@ def test_bulk_inference_runs_on_an_actor_bit_for_bit_as_on_uvicorn(bulk, server,
         assert set(_bulk_calls(server, client)) == {"bulk-lane"}  # uvicorn's ran on its own lane
     assert on_ray.status_code == on_uvicorn.status_code == 200, on_ray.text
     _the_one_actor_that_ran(before, after, ray_local)
-    ray_answer, uvicorn_answer = codec.unpackb(on_ray.content), codec.unpackb(on_uvicorn.content)
-    assert ray_answer["z"].dtype == np.float32 and ray_answer["z"].tobytes() == uvicorn_answer["z"].tobytes()
-    assert {k: v for k, v in ray_answer.items() if k != "z"} == {k: v for k, v in uvicorn_answer.items() if k != "z"}
+    assert _bits(on_ray) == _bits(on_uvicorn)
+
+
+def test_a_rollout_s_named_reward_is_relabelled_on_an_actor(bulk, ray_local):
+    task = {"reward": {"name": "move", "params": {"speed": 0.25}}, "steps": 3}
+    with httpx.Client(base_url=bulk.url, timeout=120) as client:
+        before = _bulk_calls(bulk, client)
+        frames, summary = frames_and_summary(client.post("/rollout", json=task))
+        assert summary["status"] == "done" and len(frames) == 3
+        _the_one_actor_that_ran(before, _bulk_calls(bulk, client), ray_local)
 
 
 def test_a_cached_z_never_calls_the_actor(bulk):

@@ -4,10 +4,10 @@ whose calls (z from rewards, goals and motions, /value) run on a pool of actors 
 Each actor loads the served checkpoint with the replica's own `load_checkpoint` (model, backend, inference
 buffer with its B(s') and reward states) and runs the very functions the bulk lane runs (service/tasks.py),
 one call at a time (the backend's scratch MjData is not thread-safe), at the bulk lane's torch threads (so the
-answers are the lane's, bit for bit); a call goes to the actor with the fewest calls outstanding. An error the
-function raises travels back whole and answers as on the bulk lane (a ServiceError as it is, a ValueError as a
-422). A dead actor is replaced when a call meets it, and that call runs again on the replacement (inference has
-no side effects).
+answers are the lane's, bit for bit); a call goes to the actor with the fewest calls outstanding (in turn among
+equals). An error the function raises travels back whole and answers as on the bulk lane (a ServiceError as it
+is, a ValueError as a 422). A dead actor is replaced when a call meets it, and that call runs again on the
+replacement (inference has no side effects).
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ class PooledActor:
         actor_name = f"bfm-bulk-{uuid.uuid4().hex[:12]}"
         self.name = f"actor:{actor_name}"
         self.calls = 0
+        self.chosen = 0  # when the pool last picked it
         self.handle = detached(_Remote.options(name=actor_name, namespace=NAMESPACE, num_cpus=cpus), settings)
         self.ready = asyncio.ensure_future(detached(self.handle.where))  # shared by every caller
         self.ready.add_done_callback(lambda done: done.cancelled() or done.exception())  # seen, if none awaits
@@ -84,6 +85,7 @@ class ActorInference:
         self._cpus = cpus
         self._on_call = on_call
         self._actors: list[PooledActor] = []
+        self._chosen = 0  # picks so far
 
     def _spawn(self) -> PooledActor:
         return PooledActor(self._settings, self._cpus)
@@ -124,7 +126,12 @@ class ActorInference:
         raise AssertionError("unreachable")
 
     def _least_busy(self) -> PooledActor:
-        return min(self._actors, key=lambda candidate: candidate.calls)
+        """The actor with the fewest calls outstanding, the longest unused among equals (calls one at a time
+        take turns, so every actor stays warm)."""
+        actor = min(self._actors, key=lambda candidate: (candidate.calls, candidate.chosen))
+        self._chosen += 1
+        actor.chosen = self._chosen
+        return actor
 
     def _replace(self, dead: PooledActor) -> None:
         """A fresh actor in place of `dead` (once: concurrent callers that met the same death share it)."""

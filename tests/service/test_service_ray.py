@@ -373,9 +373,9 @@ BULK_CALLS = "bfm_bulk_calls_total"
 
 @pytest.fixture(scope="module")
 def bulk(ray_serve, tiny_checkpoint):
-    """An app whose bulk inference runs on one Ray actor."""
+    """An app whose bulk inference runs on two Ray actors."""
     settings = default_settings(tiny_checkpoint).model_copy(
-        update={"rollout_workers": 1, "bulk_actors": 1, "bulk_actor_cpus": 0.1}
+        update={"rollout_workers": 1, "bulk_actors": 2, "bulk_actor_cpus": 0.1}
     )
     with ray_serve.serve_app(settings, "bulk") as server:
         yield server
@@ -428,6 +428,17 @@ def test_bulk_inference_runs_on_an_actor_bit_for_bit_as_on_uvicorn(bulk, server,
     assert on_ray.status_code == on_uvicorn.status_code == 200, on_ray.text
     _the_one_actor_that_ran(before, after, ray_local)
     assert _bits(on_ray) == _bits(on_uvicorn)
+
+
+def test_calls_one_after_another_take_turns_on_the_actors(bulk, ray_local):
+    with httpx.Client(base_url=bulk.url, timeout=120) as client:
+        ran = []
+        for speed in (3.25, 3.5, 3.75, 4.0):
+            before = _bulk_calls(bulk, client)
+            answer = client.post("/infer/reward", json={"reward": {"name": "move", "params": {"speed": speed}}})
+            assert answer.status_code == 200
+            ran.append(_the_one_actor_that_ran(before, _bulk_calls(bulk, client), ray_local))
+    assert ran[0] != ran[1] and ran[:2] == ran[2:]  # both actors, in turn
 
 
 def test_a_rollout_s_named_reward_is_relabelled_on_an_actor(bulk, ray_local):

@@ -100,30 +100,34 @@ class ActorInference:
             raise WorkerStartError(f"a bulk inference actor could not load: {_last_line(error)}") from None
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
-        for attempt in range(2):
-            actor = self._least_busy()
-            actor.calls += 1
+        try:
+            return await self._call(fn, args)
+        except RayActorError:  # its actor died (before or during the call): once more, on a fresh one
             try:
-                await asyncio.shield(actor.ready)
-                result = await detached(actor.handle.run, fn, args)
-            except RayTaskError as error:  # the function raised: answer as the bulk lane would
-                if isinstance(error.cause, ServiceError):
-                    raise error.cause from None
-                if isinstance(error.cause, ValueError):
-                    raise bad_input(str(error.cause)) from None
-                raise
-            except RayActorError as error:  # died (before or during this call): run it again on a fresh one
-                self._replace(actor)
-                if attempt:
-                    raise ServiceError(
-                        503, f"bulk inference actors keep dying: {_last_line(error)}", headers={"Retry-After": "1"}
-                    ) from None
-                continue
-            finally:
-                actor.calls -= 1
-            self._on_call(actor.name)
-            return result
-        raise AssertionError("unreachable")
+                return await self._call(fn, args)
+            except RayActorError as error:
+                detail = f"bulk inference actors keep dying: {_last_line(error)}"
+                raise ServiceError(503, detail, headers={"Retry-After": "1"}) from None
+
+    async def _call(self, fn: Callable[..., T], args: tuple) -> T:
+        actor = self._least_busy()
+        actor.calls += 1
+        try:
+            await asyncio.shield(actor.ready)
+            result = await detached(actor.handle.run, fn, args)
+        except RayTaskError as error:  # the function raised: answer as the bulk lane would
+            if isinstance(error.cause, ServiceError):
+                raise error.cause from None
+            if isinstance(error.cause, ValueError):
+                raise bad_input(str(error.cause)) from None
+            raise
+        except RayActorError:
+            self._replace(actor)
+            raise
+        finally:
+            actor.calls -= 1
+        self._on_call(actor.name)
+        return result
 
     def _least_busy(self) -> PooledActor:
         """The actor with the fewest calls outstanding, the longest unused among equals (calls one at a time

@@ -480,14 +480,18 @@ def test_an_actor_s_refusal_answers_as_uvicorn_s(bulk, server, body):
 
 def test_a_killed_bulk_actor_is_replaced_and_the_call_answers(bulk, ray_local):
     with httpx.Client(base_url=bulk.url, timeout=120) as client:
-        before = _bulk_calls(bulk, client)
-        assert (
-            client.post("/infer/reward", json={"reward": {"name": "spin", "params": {"speed": 1.5}}}).status_code == 200
-        )
-        first = _the_one_actor_that_ran(before, _bulk_calls(bulk, client), ray_local)
+
+        def relabel(speed: float) -> str:
+            before = _bulk_calls(bulk, client)
+            answer = client.post("/infer/reward", json={"reward": {"name": "spin", "params": {"speed": speed}}})
+            assert answer.status_code == 200, answer.text
+            return _the_one_actor_that_ran(before, _bulk_calls(bulk, client), ray_local)
+
+        first = relabel(1.5)
         handle = ray_local.get_actor(first.removeprefix("actor:"), namespace=ray_rollouts.NAMESPACE)
         os.kill(int(ray_local.get(handle.where.remote(), timeout=60).rsplit(":", 1)[1]), signal.SIGKILL)
-        before = _bulk_calls(bulk, client)
-        answer = client.post("/infer/reward", json={"reward": {"name": "spin", "params": {"speed": 2.5}}})
-        assert answer.status_code == 200, answer.text
-        assert _the_one_actor_that_ran(before, _bulk_calls(bulk, client), ray_local) != first
+        # In turn: the other actor, then the dead one's call, run again on its replacement.
+        ran = [relabel(speed) for speed in (2.5, 2.75)]
+    assert first not in ran and len(set(ran)) == 2, ran
+    with pytest.raises(ValueError):  # gone for good: replaced, not restarted
+        ray_local.get_actor(first.removeprefix("actor:"), namespace=ray_rollouts.NAMESPACE)

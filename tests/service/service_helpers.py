@@ -15,7 +15,7 @@ from service.settings import Settings
 from service.testing import RunningServer, serve_in_thread
 
 API_KEY = "test-key-0123456789"
-ENGINES = ["uvicorn", "ray"]
+ENGINES = ["uvicorn", "ray", "ray-bulk-actors"]  # the last: Ray Serve with its bulk inference on a Ray actor
 
 
 def default_settings(checkpoint: Path) -> Settings:
@@ -49,13 +49,16 @@ def strict_settings(checkpoint: Path) -> Settings:
 
 @contextlib.contextmanager
 def serve_on(engine: str, settings: Settings, request: pytest.FixtureRequest, name: str) -> Iterator[RunningServer]:
-    """`settings` served by uvicorn in a thread, or as Ray Serve application `name` (fixture `ray_serve`)."""
+    """`settings` served by uvicorn in a thread, or as Ray Serve application `name` (fixture `ray_serve`), its
+    bulk inference on the replica's lane or (engine "ray-bulk-actors") on a Ray actor."""
     if engine == "uvicorn":
         with serve_in_thread(settings) as running:
             yield running
-    else:
-        with request.getfixturevalue("ray_serve").serve_app(settings, name) as running:
-            yield running
+        return
+    if engine == "ray-bulk-actors":
+        settings, name = settings.model_copy(update={"bulk_actors": 1, "bulk_actor_cpus": 0.1}), f"{name}-bulk"
+    with request.getfixturevalue("ray_serve").serve_app(settings, name) as running:
+        yield running
 
 
 def post_msgpack(client: httpx.Client, path: str, body: dict) -> httpx.Response:

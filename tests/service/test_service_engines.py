@@ -1,4 +1,5 @@
-"""The service's contract on every engine: the same test functions, against uvicorn and against Ray Serve replicas.
+"""The service's contract on every engine: the same test functions, against uvicorn and against Ray Serve replicas
+(bulk inference on the replica's lane, and on a Ray actor).
 
 Importing a test function here collects it again in this module, where `server` and `strict_server` (and the
 clients built on them) are the fixtures below, parametrised by engine; the bodies stay where they are.

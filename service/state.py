@@ -102,14 +102,8 @@ class ServiceState:
         self.checkpoint_name = checkpoint.path.resolve().name
         self.checkpoint_sha256 = checkpoint.sha256
         self.metrics = metrics
-        self.act_lane = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bfm-act")
-        # torch's thread count binds only the thread that sets it (OpenMP's is per thread): the lane's own.
-        self.bulk_lane = ThreadPoolExecutor(
-            max_workers=1,
-            thread_name_prefix="bfm-bulk",
-            initializer=torch.set_num_threads,
-            initargs=(settings.torch_threads,),
-        )
+        self.act_lane = _lane("bfm-act", settings.torch_threads)
+        self.bulk_lane = _lane("bfm-bulk", settings.torch_threads)
         self.z_cache = ZCache(settings.z_cache_size, metrics.record_z_lookup)
         self.batcher = (
             make_batcher(self)
@@ -166,6 +160,13 @@ async def get_state(connection: HTTPConnection) -> ServiceState:
     if state is None:
         raise ServiceError(503, "the model is still loading", headers={"Retry-After": "1"})
     return state
+
+
+def _lane(name: str, torch_threads: int) -> ThreadPoolExecutor:
+    """One worker thread; torch's thread count binds only the thread that sets it (OpenMP's is per thread)."""
+    return ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix=name, initializer=torch.set_num_threads, initargs=(torch_threads,)
+    )
 
 
 def load_checkpoint(settings: Settings) -> Checkpoint:

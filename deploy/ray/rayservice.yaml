@@ -1,6 +1,7 @@
 # KubeRay: the same Serve config as deploy/ray/serve.yaml, run by a RayService (kubectl apply -f this file).
 # The image must hold the project with the ray extra and the checkpoint: the repository's Dockerfile does (its
 # `make setup` installs '.[dev,ray]'). The head runs Serve's controller and a proxy; the workers hold replicas.
+# CPUs: 2 replicas x (1 + 2 rollout actors + 1 bulk actor) = 8: the head's 2 and the two workers' 3 each.
 apiVersion: ray.io/v1
 kind: RayService
 metadata:
@@ -15,6 +16,8 @@ spec:
           checkpoint: checkpoints/default
           rollout_workers: 2
           rollout_actor_cpus: 1.0
+          bulk_actors: 1
+          bulk_actor_cpus: 1.0
           act_batch_window_ms: 1.0
         runtime_env:
           env_vars:
@@ -57,5 +60,5 @@ spec:
                 image: bfm-service:ray
                 workingDir: /app
                 resources:
-                  limits: {cpu: "2", memory: 4Gi}
-                  requests: {cpu: "2", memory: 4Gi}
+                  limits: {cpu: "3", memory: 4Gi}
+                  requests: {cpu: "3", memory: 4Gi}

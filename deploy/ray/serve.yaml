@@ -11,12 +11,15 @@ applications:
     route_prefix: /
     import_path: service.engines.ray_serve:build_application
     # Settings fields (see service/settings.py); the API key belongs in the environment: BFM_API_KEY in
-    # runtime_env.env_vars below, or the nodes' environment. Each replica's rollout workers are Ray actors
-    # of rollout_actor_cpus each, placed anywhere: 2 replicas x (1 + 2 x 1) = 6 CPUs in all.
+    # runtime_env.env_vars below, or the nodes' environment. Each replica's rollout workers and bulk
+    # inference are Ray actors of rollout_actor_cpus / bulk_actor_cpus each, placed anywhere (bulk_actors 0
+    # keeps inference in the replica): 2 replicas x (1 + 2 x 1 + 1 x 1) = 8 CPUs in all.
     args:
       checkpoint: checkpoints/default
       rollout_workers: 2
       rollout_actor_cpus: 1.0
+      bulk_actors: 1
+      bulk_actor_cpus: 1.0
       act_batch_window_ms: 1.0
     runtime_env:
       env_vars:

@@ -71,8 +71,10 @@ def test_the_application_built_from_the_config_serves(ray_serve, tiny_checkpoint
 
     (spec,) = _configs()[0]["applications"]
     serve.run(
-        # The config's rollout actors reserve a CPU each: fewer here, on a 2-CPU Ray instance.
-        _builder(spec["import_path"])({**spec["args"], "checkpoint": str(tiny_checkpoint), "rollout_actor_cpus": 0.1}),
+        # The config's rollout and bulk actors reserve a CPU each: fewer here, on a 2-CPU Ray instance.
+        _builder(spec["import_path"])(
+            {**spec["args"], "checkpoint": str(tiny_checkpoint), "rollout_actor_cpus": 0.1, "bulk_actor_cpus": 0.1}
+        ),
         name="config",
         route_prefix="/config",
     )

@@ -85,6 +85,16 @@ def test_the_application_built_from_the_config_serves(ray_serve, tiny_checkpoint
         serve.delete("config")
 
 
+def _lines_until_serving(process: subprocess.Popen) -> list[str]:
+    """What `python -m service` printed up to its "serving on" line (or all of it, if it never got there)."""
+    lines = []
+    for line in process.stdout:
+        lines.append(line)
+        if "serving on" in line:
+            break
+    return lines
+
+
 def _pid(replica: str) -> int:
     return int(replica.rsplit(":", 1)[1])
 
@@ -157,11 +167,7 @@ def test_python_m_service_engine_ray_serves_and_stops(tiny_checkpoint):
     ]
     with subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as process:
         try:
-            lines = []
-            for line in process.stdout:
-                lines.append(line)
-                if "serving on" in line:
-                    break
+            lines = _lines_until_serving(process)
             assert f"serving on http://127.0.0.1:{port}" in lines[-1], "".join(lines[-20:])
             answer = httpx.get(f"http://127.0.0.1:{port}/model", timeout=30)
             assert answer.status_code == 200 and "@" in answer.headers["x-bfm-replica"]
@@ -306,11 +312,7 @@ def test_joining_a_cluster_prints_where_serve_really_listens(ray_serve, ray_loca
     command += ["--rollout-workers", "1", "--rollout-actor-cpus", "0.1"]
     with subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as process:
         try:
-            lines = []
-            for line in process.stdout:
-                lines.append(line)
-                if "serving on" in line:
-                    break
+            lines = _lines_until_serving(process)
             assert f"serving on http://127.0.0.1:{ray_serve.port} " in lines[-1], "".join(lines[-20:])
             assert any(f"proxies on 127.0.0.1:{ray_serve.port}" in line for line in lines), "".join(lines[-20:])
             assert httpx.get(f"http://127.0.0.1:{ray_serve.port}/model", timeout=30).status_code == 200

@@ -14,8 +14,11 @@ runs the same wiring (the tests do, for a few updates).
 from __future__ import annotations
 
 import argparse
+import json
 import os
+from pathlib import Path
 
+from model.checkpoint import METADATA_FILE
 from training.config import TrainConfig
 from training.train import Run
 
@@ -39,8 +42,16 @@ def train_args(device: str, minutes: float, run_dir: str, init_from: str, cores:
         "--torch-threads=1",
         "--eval-every=20000",  # a quick evaluation costs ~40 s of the learner's time
         "--snapshot-minutes=2",
-        *([f"--init-from={init_from}"] if init_from else []),
+        *([f"--init-from={init_from}", *body_args(init_from)] if init_from else []),
     ]
+
+
+def body_args(checkpoint: str) -> list[str]:
+    """The trainer's options for the body `checkpoint` was trained on (actuation and PD ranges), so that a warm
+    start continues that model rather than retraining it on the trainer's default body."""
+    backend = json.loads((Path(checkpoint) / METADATA_FILE).read_text())["backend"]
+    names = {"actuation": "--actuation", "pd_scale": "--pd-scale", "pd_leg_scale": "--pd-leg-scale"}
+    return [f"{flag}={backend[key]}" for key, flag in names.items() if key in backend]
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,6 +1,7 @@
 """The trainer on tiny configs: the FB loss goes down, runs resume, and exports load as frozen models."""
 
 import json
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -145,10 +146,14 @@ def test_motion_rows_survive_the_fifo_and_keep_a_share_of_every_batch(tmp_path):
 def test_the_gpu_recipe_wires_its_options_and_trains_on_cpu(tmp_path):
     from training.gpu_run import main, train_args
 
-    args = train_args("cuda", 8.5, "runs/gpu", "checkpoints/default", cores=16)
-    cfg = TrainConfig.from_args(args)
+    shipped = str(Path(__file__).resolve().parents[2] / "checkpoints" / "default")
+    cfg = TrainConfig.from_args(train_args("cuda", 8.5, "runs/gpu", shipped, cores=16))
     assert (cfg.device, cfg.num_envs, cfg.workers, cfg.batch_size) == ("cuda", 56, 14, 1024)
-    assert cfg.updates_per_env_step == 3 and cfg.init_from == "checkpoints/default"
+    assert cfg.updates_per_env_step == 3 and cfg.init_from == shipped
+    shipped_body = json.loads((Path(shipped) / "bfm_metadata.json").read_text())["backend"]
+    assert (cfg.actuation, cfg.pd_scale, cfg.pd_leg_scale) == tuple(
+        shipped_body[k] for k in ("actuation", "pd_scale", "pd_leg_scale")
+    )  # the warm start continues the shipped body, not the trainer's default one
     # The same wiring on CPU, tiny: two worker processes, a few updates, a checkpoint that loads.
     run_dir = tmp_path / "gpu"
     tiny_options = [

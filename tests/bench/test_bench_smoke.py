@@ -35,15 +35,14 @@ def test_ratio_is_the_median_of_per_round_ratios():
     assert rounds.median("slow") == 4.0
 
 
+def _bench(*args: str) -> subprocess.CompletedProcess:
+    """`python -m bench ARGS` from the repository root, its output captured."""
+    command = [sys.executable, "-m", "bench", *args]
+    return subprocess.run(command, cwd=ROOT, check=False, capture_output=True, text=True, timeout=240)
+
+
 def test_quick_suite_writes_results_with_finite_positive_ratios(tmp_path):
-    done = subprocess.run(
-        [sys.executable, "-m", "bench", "--quick", "--out", str(tmp_path)],
-        cwd=ROOT,
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    done = _bench("--quick", "--out", str(tmp_path))
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads((tmp_path / "results.json").read_text())
     assert set(results["sections"]) == SECTIONS
@@ -65,14 +64,7 @@ def test_quick_suite_writes_results_with_finite_positive_ratios(tmp_path):
 
     # --only measures one section again and keeps the others of the report already there.
     before = results["sections"]
-    again = subprocess.run(
-        [sys.executable, "-m", "bench", "--quick", "--only", "codec", "--out", str(tmp_path)],
-        cwd=ROOT,
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    again = _bench("--quick", "--only", "codec", "--out", str(tmp_path))
     assert again.returncode == 0, again.stderr[-3000:]
     after = json.loads((tmp_path / "results.json").read_text())["sections"]
     assert set(after) == SECTIONS

@@ -102,6 +102,9 @@ class ServiceState:
         self.checkpoint_name = checkpoint.path.resolve().name
         self.checkpoint_sha256 = checkpoint.sha256
         self.metrics = metrics
+        # Built on the event loop's thread, which runs a lone small act inline (service/batching.py): its torch
+        # threads too, as the lanes' (the checkpoint was loaded, and the count set, on another thread).
+        torch.set_num_threads(settings.torch_threads)
         self.act_lane = _lane("bfm-act", settings.torch_threads)
         self.bulk_lane = _lane("bfm-bulk", settings.torch_threads)
         self.z_cache = ZCache(settings.z_cache_size, metrics.record_z_lookup)

@@ -12,6 +12,7 @@ the baseline sets each state in a dm_control suite physics and calls the suite t
 from __future__ import annotations
 
 import argparse
+import http.client
 import json
 from pathlib import Path
 
@@ -98,7 +99,8 @@ def vectorised_vs_suite(n: int, rounds: int) -> dict:
 
 def named_reward_inference(checkpoint: Path, url: str, calls: int, rounds: int) -> dict:
     """z for a named reward: the server's first request for a spec (a z-cache miss: relabel the cached buffer)
-    against a repeated one (a hit), and, in this process, relabelling the start-up cache (features and B(s')
+    against a repeated one (a hit), from a minimal keep-alive client (http.client, whose own cost is small
+    beside a hit's) and through httpx (the SDK's transport, ~0.7 ms of its own a request); and, in this process, relabelling the start-up cache (features and B(s')
     computed once) against recomputing the buffer's features and B per request, as a server without it would."""
     from relabel import RelabelBuffer
     from service.settings import Settings
@@ -116,34 +118,54 @@ def named_reward_inference(checkpoint: Path, url: str, calls: int, rounds: int) 
     def recompute() -> np.ndarray:
         return RelabelBuffer.from_arrays(bfm, backend, arrays).infer(reward_fn)[0]
 
+    host, port = url.removeprefix("http://").split(":")
+    keep_alive = http.client.HTTPConnection(host, int(port), timeout=60)
     with httpx.Client(base_url=url, timeout=60) as client:
 
-        def served(reward: object) -> np.ndarray:
+        def through_httpx(reward: object) -> np.ndarray:  # the SDK's transport
             answer = client.post("/infer/reward", json={"reward": reward})
             answer.raise_for_status()
             return np.asarray(answer.json()["z"], np.float32)
 
-        def first() -> np.ndarray:
-            return served({"name": "move", "params": {"speed": 1.0 + 1e-6 * next(fresh)}})
+        def minimal(reward: object) -> np.ndarray:  # a keep-alive http.client: near the server's own time
+            keep_alive.request(
+                "POST", "/infer/reward", json.dumps({"reward": reward}), {"Content-Type": "application/json"}
+            )
+            answer = keep_alive.getresponse()
+            body = answer.read()
+            if answer.status != 200:
+                raise RuntimeError(f"/infer/reward answered {answer.status}: {body[:200]!r}")
+            return np.asarray(json.loads(body)["z"], np.float32)
 
-        if not np.array_equal(served(NAMED_REWARD), served(NAMED_REWARD)):
+        def new_spec() -> dict:
+            return {"name": "move", "params": {"speed": 1.0 + 1e-6 * next(fresh)}}
+
+        if not np.array_equal(through_httpx(NAMED_REWARD), minimal(NAMED_REWARD)):
             raise AssertionError("a cached z differs from the first answer")
-        if not np.allclose(served(NAMED_REWARD), recompute(), atol=1e-4):
+        if not np.allclose(minimal(NAMED_REWARD), recompute(), atol=1e-4):
             raise AssertionError("reward inference differs between the served and the recomputed path")
         times = Rounds.of(
             {
-                "served_first": lambda: mean_seconds(first, calls, warmup=0),
-                "served_repeated": lambda: mean_seconds(lambda: served(NAMED_REWARD), calls, warmup=1),
+                "served_first": lambda: mean_seconds(lambda: minimal(new_spec()), calls, warmup=0),
+                "served_repeated": lambda: mean_seconds(lambda: minimal(NAMED_REWARD), calls, warmup=1),
+                "httpx_first": lambda: mean_seconds(lambda: through_httpx(new_spec()), calls, warmup=0),
+                "httpx_repeated": lambda: mean_seconds(lambda: through_httpx(NAMED_REWARD), calls, warmup=1),
                 "relabel_cached": lambda: mean_seconds(relabel_cached, calls, warmup=1),
                 "recompute": lambda: mean_seconds(recompute, max(1, calls // 10), warmup=0),
             },
             rounds,
         )
+    keep_alive.close()
     label = f"z for a named reward on {len(buffer)} buffer states"
     return {
         "figures": {f"{name}_ms": 1e3 * times.median(name) for name in times.samples} | {"states": len(buffer)},
         "ratios": [
-            times.ratio("served_first", "served_repeated", f"{label}: first request / repeated (z cache), served"),
+            times.ratio(
+                "served_first",
+                "served_repeated",
+                f"{label}: first request / repeated (z cache), keep-alive http.client",
+            ),
+            times.ratio("httpx_first", "httpx_repeated", f"{label}: first request / repeated (z cache), through httpx"),
             times.ratio("recompute", "relabel_cached", f"{label}: recompute B + relabel / relabel the start-up cache"),
         ],
         "samples": times.samples,

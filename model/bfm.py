@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import torch
 
 from model.config import ModelConfig
@@ -68,8 +69,25 @@ class BFM:
     def act(self, obs: object, z: object, mean: bool = True, generator: torch.Generator | None = None) -> torch.Tensor:
         """pi(s, z): (N, action_dim) in [-1, 1]; with mean=False, adds actor_std Gaussian noise, clamped."""
         obs_t = self._obs(obs)
-        z_t = self._z(z, obs_t.shape[0])
-        action = self.networks._actor(self._normalize(obs_t), z_t)
+        return self._policy(obs_t, self._z(z, obs_t.shape[0]), mean, generator)
+
+    @torch.inference_mode()
+    def act_unchecked(self, obs: np.ndarray, z: np.ndarray, mean: bool = True) -> torch.Tensor:
+        """`act` without its input checks, for a caller that made them: obs (N, obs_dim) and z (1 or N, z_dim),
+        finite numpy arrays. The service checks each request once; checking again here cost about 15% of a
+        lone observation's forward pass."""
+        obs_t = self._unchecked_tensor(obs)
+        z_t = self._unchecked_tensor(z)
+        return self._policy(obs_t, z_t.expand(obs_t.shape[0], -1) if len(z_t) == 1 else z_t, mean, None)
+
+    def _unchecked_tensor(self, array: np.ndarray) -> torch.Tensor:
+        array = np.asarray(array, dtype=np.float32)
+        return torch.from_numpy(array if array.flags.writeable else array.copy()).to(self.device)
+
+    def _policy(
+        self, obs: torch.Tensor, z: torch.Tensor, mean: bool, generator: torch.Generator | None
+    ) -> torch.Tensor:
+        action = self.networks._actor(self._normalize(obs), z)
         if mean:
             return action
         noise = torch.randn(action.shape, generator=generator, device=self.device)

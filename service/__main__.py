@@ -59,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         "host": settings.host,
         "port": settings.port,
         "log_level": settings.log_level,
+        "access_log": settings.access_log,
         "ws_max_size": settings.max_body_bytes,
         # Without a bound, a client that stops reading a rollout stream would hold shutdown forever.
         "timeout_graceful_shutdown": settings.graceful_shutdown_s,

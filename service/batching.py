@@ -140,12 +140,18 @@ class ActBatcher:
             self.on_batch(len(batch), start)
 
     def _forward(self, batch: list[_Pending], mean: bool) -> np.ndarray:
-        if len(batch) == 1:
-            obs, z = batch[0].obs, batch[0].z
-        else:
-            obs = np.concatenate([p.obs for p in batch])
-            z = np.concatenate([np.broadcast_to(p.z, (len(p.obs), p.z.shape[1])) for p in batch])
-        return to_numpy(self.model.act(obs, z, mean=mean))
+        return forward_rows(self.model, [(p.obs, p.z) for p in batch], mean)
+
+
+def forward_rows(model: BFM, inputs: list[tuple[np.ndarray, np.ndarray]], mean: bool) -> np.ndarray:
+    """One forward pass for the (obs, z) of several requests, checked by the routes (z one row or one per obs
+    row): their actions, rows in order. The model does not check them again (`BFM.act_unchecked`)."""
+    if len(inputs) == 1:
+        obs, z = inputs[0]
+    else:
+        obs = np.concatenate([obs for obs, _ in inputs])
+        z = np.concatenate([np.broadcast_to(z, (len(obs_i), z.shape[1])) for obs_i, z in inputs])
+    return to_numpy(model.act_unchecked(obs, z, mean=mean))
 
 
 class Batcher(Protocol):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import inspect
 from collections.abc import Callable
 from contextlib import asynccontextmanager
 
@@ -22,6 +23,14 @@ from service.schemas import ErrorResponse
 from service.security import APIKeyMiddleware, BodyLimitMiddleware
 from service.settings import Settings, get_settings
 from service.state import Checkpoint, ServiceState, load_checkpoint
+
+# FastAPI's native OpenTelemetry (newer releases) looks up the global providers on every request, about 9% of
+# the event loop at 64 /act connections; this service reports through /metrics, so it is off where it exists.
+NO_NATIVE_TELEMETRY = (
+    {"telemetry": {"tracing": False, "metrics": False, "logs": False}}
+    if "telemetry" in inspect.signature(FastAPI.__init__).parameters
+    else {}
+)
 
 DESCRIPTION = """A behavioural foundation model (forward-backward, Meta Motivo style) for the MuJoCo humanoid:
 turn a reward, a goal pose or a motion into a task latent z, act with it, or run whole rollouts server-side.
@@ -85,6 +94,7 @@ def create_app(
         responses=ERRORS,
         docs_url=None,  # /docs and /redoc come from routers/docs.py, with their files served here, not a CDN
         redoc_url=None,
+        **NO_NATIVE_TELEMETRY,
     )
 
     def openapi() -> dict:

@@ -54,6 +54,7 @@ def serve_in_thread(settings: Settings, start_timeout_s: float = 120.0, **app_op
         host=settings.host,
         port=settings.port,
         log_level="warning",
+        access_log=settings.access_log,
         ws_max_size=settings.max_body_bytes,
         timeout_graceful_shutdown=settings.graceful_shutdown_s,
     )

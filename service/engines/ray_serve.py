@@ -19,7 +19,7 @@ from fastapi import FastAPI
 from ray import serve
 from ray.serve import Application
 
-from service.deps import to_numpy
+from service.batching import forward_rows
 from service.engines.ray_bulk import actor_inference
 from service.engines.ray_rollouts import actor_workers
 from service.main import create_app
@@ -84,9 +84,7 @@ class ServeActBatcher:
         return forward
 
     def _forward(self, items: list[tuple[np.ndarray, np.ndarray]], mean: bool) -> np.ndarray:
-        obs = np.concatenate([obs for obs, _ in items])
-        z = np.concatenate([np.broadcast_to(z, (len(obs_i), z.shape[1])) for obs_i, z in items])
-        return to_numpy(self._model.act(obs, z, mean=mean))
+        return forward_rows(self._model, items, mean)
 
 
 def _settings_arguments(settings: Settings) -> dict[str, Any]:

@@ -110,6 +110,18 @@ def test_one_z_broadcasts_over_the_batch(bfm):
     assert bfm.act(obs[0], z[0]).shape == (1, bfm.action_dim)
 
 
+def test_act_unchecked_equals_act_on_inputs_act_accepts(bfm):
+    obs, z = rng_obs(6), bfm.sample_z(6).numpy()
+    read_only = obs.copy()
+    read_only.flags.writeable = False  # as msgpack decodes a request's buffer
+    for obs_in, z_in in [(obs, z), (obs, z[:1]), (read_only, z.astype(np.float64))]:
+        expected = bfm.act(obs_in, z_in).numpy()
+        np.testing.assert_array_equal(bfm.act_unchecked(obs_in, z_in).numpy(), expected)
+    noisy = bfm.act_unchecked(obs, z, mean=False).numpy()
+    assert noisy.shape == (6, bfm.action_dim) and np.abs(noisy).max() <= 1.0
+    assert not np.array_equal(noisy, bfm.act(obs, z).numpy())
+
+
 def test_q_value_is_ensemble_mean_of_dot_product(bfm):
     obs, z = rng_obs(5), bfm.sample_z(5)
     action = np.random.default_rng(2).uniform(-1, 1, size=(5, bfm.action_dim))

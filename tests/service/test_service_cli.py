@@ -73,7 +73,8 @@ def test_the_real_command_prints_no_traceback(tmp_path):
     assert result.stderr.strip().count("\n") == 0 and "nope" in result.stderr, result.stderr
 
 
-def test_python_m_service_serves_on_loopback(tiny_checkpoint):
+@pytest.mark.parametrize("access_log", [False, True])
+def test_python_m_service_serves_on_loopback(tiny_checkpoint, access_log):
     port = free_port()
     env = {**os.environ, "BFM_MAX_STEPS": "7"}
     process = subprocess.Popen(
@@ -85,8 +86,8 @@ def test_python_m_service_serves_on_loopback(tiny_checkpoint):
             str(tiny_checkpoint),
             "--port",
             str(port),
-            "--log-level",
-            "warning",
+            "--access-log",
+            str(access_log).lower(),
         ],
         cwd=ROOT,
         env=env,
@@ -109,7 +110,9 @@ def test_python_m_service_serves_on_loopback(tiny_checkpoint):
         assert info["limits"]["max_steps"] == 7  # the environment variable reached the settings
     finally:
         process.terminate()
-        process.wait(timeout=30)
+        output = "".join(process.communicate(timeout=30))  # uvicorn writes its access lines to stdout
+    # At the default log level a line per request only where asked for (it costs the event loop).
+    assert ('"GET /model HTTP/1.1" 200' in output) == access_log, output
 
 
 def test_every_setting_is_a_flag_and_a_flag_wins_over_its_variable(monkeypatch):

@@ -100,8 +100,9 @@ def vectorised_vs_suite(n: int, rounds: int) -> dict:
 def named_reward_inference(checkpoint: Path, url: str, calls: int, rounds: int) -> dict:
     """z for a named reward: the server's first request for a spec (a z-cache miss: relabel the cached buffer)
     against a repeated one (a hit), from a minimal keep-alive client (http.client, whose own cost is small
-    beside a hit's) and through httpx (the SDK's transport, ~0.7 ms of its own a request); and, in this process, relabelling the start-up cache (features and B(s')
-    computed once) against recomputing the buffer's features and B per request, as a server without it would."""
+    beside a hit's) and through httpx (the SDK's transport, ~0.7 ms of its own a request); and, in this
+    process, relabelling the start-up cache (features and B(s') computed once) against recomputing the buffer's
+    features and B per request, as a server without it would."""
     from relabel import RelabelBuffer
     from service.settings import Settings
     from service.state import load_checkpoint

@@ -14,6 +14,7 @@ from service.batching import Batcher
 from service.bulk import BulkInference
 from service.errors import CatchAllMiddleware, install_error_handlers
 from service.fast_act import ActFastPath
+from service.heap import freeze_startup_heap, release_startup_heap
 from service.metrics import Metrics, MetricsMiddleware
 from service.openapi import facts, specialise
 from service.replica import ReplicaHeaderMiddleware, process_name
@@ -80,10 +81,12 @@ def create_app(
         await state.start()  # includes loading the rollout worker processes
         app.state.service = state
         app.openapi_schema = None  # the next /openapi.json is this model's
+        freeze_startup_heap()
         try:
             yield
         finally:
             app.state.service = None
+            release_startup_heap()
             await state.close()
 
     app = FastAPI(

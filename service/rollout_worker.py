@@ -30,6 +30,7 @@ from bfm_client import codec
 
 import model as bfm
 import sim
+from service.heap import freeze_startup_heap
 from service.rollouts import FrameWriter, RolloutPlan, TrajectoryRecorder, ended_summary, simulate, summary_message
 from service.wire import encode_line
 from sim.bodies import BodyPoses
@@ -182,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as error:  # noqa: BLE001 (whatever it is, the server must hear it, not wait)
         channel.send(FAILED, f"{type(error).__name__}: {error}".encode())
         return 1
+    freeze_startup_heap()  # a full collection would stall a rollout's stream
     try:
         serve(channel, worker)
     except ConnectionError:

@@ -3,6 +3,7 @@ memory, in the server's process and in each rollout worker process."""
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import threading
@@ -13,7 +14,10 @@ from functools import partial
 import httpx
 import numpy as np
 from bfm_client import codec
+from service_helpers import default_settings
 from websockets.sync.client import connect
+
+from service.testing import serve_in_thread
 
 CLIENTS = 16
 # Requests per client, by kind: each takes ~10 s on a loaded 2-core machine (a rollout costs ~5 /act calls).
@@ -163,3 +167,12 @@ def test_sixteen_clients_no_errors_no_resource_growth(server):
         threads_now, fds_now = process_resources(pid)
         assert threads_now <= threads and fds_now <= fds, (pid, (threads, fds), (threads_now, fds_now))
         assert resident_mib(pid) <= memory + MEMORY_SLACK_MIB, (pid, memory, resident_mib(pid))
+
+
+def test_the_start_up_heap_is_frozen_while_serving_and_given_back_at_shutdown(tiny_checkpoint):
+    """A full collection of the loaded heap stalls every connection for 100-200 ms (service/heap.py)."""
+    gc.unfreeze()  # whatever another app of this test process froze
+    with serve_in_thread(default_settings(tiny_checkpoint).model_copy(update={"rollout_workers": 1})) as running:
+        assert httpx.get(f"{running.url}/readyz").status_code == 200
+        assert gc.get_freeze_count() > 0
+    assert gc.get_freeze_count() == 0

@@ -1,7 +1,10 @@
 """One observation's round trip against the wire's floor, as issue 13 defines it: a plain cross-process
 WebSocket echo of the same message plus in-process `act` on one observation (what no served round trip can
-beat: the bytes must cross, the model must run). Measured: WS /act/stream with a bare websockets client and
-through the SDK's `act_stream`, and POST /act from a minimal keep-alive `http.client` client.
+beat: the bytes must cross, the model must run). In a tight loop the act's weights stay in the core's caches;
+after a network round trip they do not, and the same act costs about twice as much (measured: 0.17 against
+0.32-0.45 ms), so the floor is also given as one call that echoes and then acts. Measured: WS /act/stream
+with a bare websockets client and through the SDK's `act_stream`, and POST /act from a minimal keep-alive
+`http.client` client.
 
 The echo server (bench/echo.py) is started here, next to the service, so that both are measured in the
 same run on the same machine; calls take turns in rounds and each round's median call is kept.
@@ -69,6 +72,10 @@ def wire_floor(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
                 stream.send(frame)
                 codec.unpackb(stream.recv())
 
+            def echo_then_act() -> None:  # the act timed as a served one runs: right after bytes crossed
+                echo_call()
+                bfm.act(obs, z).numpy()
+
             def http_call() -> None:
                 keep_alive.request("POST", "/act", body=body, headers=headers)
                 answer = keep_alive.getresponse()
@@ -78,6 +85,7 @@ def wire_floor(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
                 {
                     "echo": echo_call,
                     "in_process": lambda: bfm.act(obs, z).numpy(),
+                    "echo_then_act": echo_then_act,
                     "ws_act_stream": stream_call,
                     "sdk_act_stream": lambda: sdk_stream.send(obs),
                     "http_client_act": http_call,
@@ -100,6 +108,11 @@ def wire_floor(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
             ),
             floor.ratio("http_client_act", "floor", "POST /act from keep-alive http.client / (echo + in-process act)"),
             floor.ratio("ws_act_stream", "echo", "WS /act/stream round trip, bare client / the echo alone"),
+            floor.ratio(
+                "ws_act_stream",
+                "echo_then_act",
+                "WS /act/stream round trip, bare client / (an echo, then act, in one call)",
+            ),
         ],
         "samples": floor.samples,
     }

@@ -13,7 +13,7 @@ import uvicorn
 from pydantic import SecretStr, ValidationError
 from pydantic_settings import SettingsError
 
-from service.settings import Settings
+from service.settings import Settings, uvicorn_options
 from service.state import StartupError, load_checkpoint
 
 
@@ -55,15 +55,7 @@ def main(argv: list[str] | None = None) -> int:
             print("bfm-serve: --engine ray needs Ray: pip install -e '.[ray]'", file=sys.stderr)
             return 1
         return run(settings)
-    common = {
-        "host": settings.host,
-        "port": settings.port,
-        "log_level": settings.log_level,
-        "access_log": settings.access_log,
-        "ws_max_size": settings.max_body_bytes,
-        # Without a bound, a client that stops reading a rollout stream would hold shutdown forever.
-        "timeout_graceful_shutdown": settings.graceful_shutdown_s,
-    }
+    common = uvicorn_options(settings)
     if settings.workers > 1:
         export_to_environment(settings)
         uvicorn.run("service.main:create_app", factory=True, workers=settings.workers, **common)

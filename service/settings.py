@@ -97,3 +97,18 @@ class Settings(BaseSettings):
 def get_settings() -> Settings:
     """Settings from the environment, read once (FastAPI's "Settings" pattern; overridable in tests)."""
     return Settings()
+
+
+def uvicorn_options(settings: Settings) -> dict:
+    """What uvicorn is told beside the app: the same for `python -m service` and `service.testing`."""
+    return {
+        "host": settings.host,
+        "port": settings.port,
+        "log_level": settings.log_level,
+        "access_log": settings.access_log,
+        "ws_max_size": settings.max_body_bytes,
+        # Frames are float arrays: compressing them buys nothing and costs both ends CPU on every frame.
+        "ws_per_message_deflate": False,
+        # Without a bound, a client that stops reading a rollout stream would hold shutdown forever.
+        "timeout_graceful_shutdown": settings.graceful_shutdown_s,
+    }

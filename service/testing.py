@@ -15,7 +15,7 @@ import httpx
 import uvicorn
 
 from service.main import create_app
-from service.settings import Settings
+from service.settings import Settings, uvicorn_options
 
 
 @dataclass
@@ -49,15 +49,7 @@ def serve_in_thread(settings: Settings, start_timeout_s: float = 120.0, **app_op
     includes loading the rollout worker processes. `app_options` go to `create_app` (e.g. `fast_act=False`)."""
     settings = settings.model_copy(update={"host": "127.0.0.1", "port": settings.port or free_port()})
     app = create_app(settings, **app_options)
-    config = uvicorn.Config(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level="warning",
-        access_log=settings.access_log,
-        ws_max_size=settings.max_body_bytes,
-        timeout_graceful_shutdown=settings.graceful_shutdown_s,
-    )
+    config = uvicorn.Config(app, **uvicorn_options(settings) | {"log_level": "warning"})
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name=f"uvicorn-{settings.port}", daemon=True)
     thread.start()

@@ -179,6 +179,12 @@ def test_websocket_stream_json_and_msgpack(server, bfm):
         np.testing.assert_array_equal(as_f32(reply["action"]), bfm.act(obs[0], z[1]).numpy()[0])
 
 
+def test_websocket_stream_declines_compression_a_client_offers(server):
+    # websockets offers permessage-deflate by default, as browsers do: float frames gain nothing from it.
+    with connect(server.url.replace("http", "ws") + "/act/stream") as ws:
+        assert ws.response.headers.get("Sec-WebSocket-Extensions") is None
+
+
 def test_websocket_fast_path_frames_answer_as_the_checked_path(server, bfm):
     # Once z is set, a msgpack frame of one float32 observation skips validation: it must answer the same,
     # and anything else that looks like it (NaN, another dtype or width, a batch) must still be checked.

@@ -83,6 +83,15 @@ class _Stream:
         self.step += 1
         return action
 
+    def _options(self) -> dict[str, Any]:
+        # No permessage-deflate: frames are float arrays, which it cannot shrink, at a cost on both ends per frame.
+        return {
+            "additional_headers": self.headers,
+            "open_timeout": self.timeout,
+            "max_size": MAX_MESSAGE_BYTES,
+            "compression": None,
+        }
+
     def _retry(self, error: Exception, attempt: int) -> bool:
         # Opening the connection is safe to retry (nothing was acted yet) unless the server refused it.
         return attempt < self.retries and isinstance(error, OSError)
@@ -94,9 +103,7 @@ class ActStream(_Stream):
     def __enter__(self) -> Self:
         for attempt in range(self.retries + 1):
             try:
-                self._ws = sync_connect(
-                    self.url, additional_headers=self.headers, open_timeout=self.timeout, max_size=MAX_MESSAGE_BYTES
-                )
+                self._ws = sync_connect(self.url, **self._options())
                 return self
             except _FAILURES as error:
                 if not self._retry(error, attempt):
@@ -123,9 +130,7 @@ class AsyncActStream(_Stream):
     async def __aenter__(self) -> Self:
         for attempt in range(self.retries + 1):
             try:
-                self._ws = await async_connect(
-                    self.url, additional_headers=self.headers, open_timeout=self.timeout, max_size=MAX_MESSAGE_BYTES
-                )
+                self._ws = await async_connect(self.url, **self._options())
                 return self
             except _FAILURES as error:
                 if not self._retry(error, attempt):

@@ -71,8 +71,8 @@ class Settings(BaseSettings):
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field("info", description="server log level")
     access_log: bool = Field(
         False,
-        description="a log line per request (uvicorn's access log): off by default, it costs about 6% of the event "
-        "loop at 3,000 /act requests a second; /metrics counts requests either way",
+        description="a log line per request (uvicorn's access log): off by default, it took about 6% of the event "
+        "loop's time under 64 connections of /act load; /metrics counts requests either way",
     )
     engine: Literal["uvicorn", "ray"] = Field(
         "uvicorn", description="uvicorn: this machine; ray: Ray Serve replicas (needs the `ray` extra)"

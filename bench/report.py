@@ -68,21 +68,21 @@ def _ratio_rows(ratios: list[dict]) -> list[str]:
     return rows
 
 
+def _server_names(rows: list[dict]) -> list[str]:
+    """The servers of the throughput rows, in the order they were measured."""
+    return [key.removesuffix("_requests_per_s") for key in rows[0] if key.endswith("_requests_per_s")]
+
+
 def _throughput_table(rows: list[dict]) -> list[str]:
-    lines = [
-        (
-            "| clients | batched req/s | unbatched req/s | batched p50 / p90 ms | unbatched p50 / p90 ms "
-            "| requests per pass, batched | unbatched |"
-        ),
-        "|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    lines.extend(
-        f"| {r['clients']} | {_number(r['batched_requests_per_s'])} | {_number(r['unbatched_requests_per_s'])} "
-        f"| {_number(r['batched_p50_ms'])} / {_number(r['batched_p90_ms'])} "
-        f"| {_number(r['unbatched_p50_ms'])} / {_number(r['unbatched_p90_ms'])} "
-        f"| {_number(r['batched_requests_per_pass'])} | {_number(r['unbatched_requests_per_pass'])} |"
-        for r in rows
-    )
+    names = _server_names(rows)
+    header = ["clients", *(f"{n} req/s" for n in names), *(f"{n} p50 / p90 ms" for n in names)]
+    header += [f"{n} requests per pass" for n in names]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---:|" * len(header)]
+    for r in rows:
+        cells = [str(r["clients"]), *(_number(r[f"{n}_requests_per_s"]) for n in names)]
+        cells += [f"{_number(r[f'{n}_p50_ms'])} / {_number(r[f'{n}_p90_ms'])}" for n in names]
+        cells += ["—" if r[f"{n}_requests_per_pass"] is None else _number(r[f"{n}_requests_per_pass"]) for n in names]
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
@@ -138,7 +138,8 @@ def markdown(results: dict) -> str:
 def plot_latency(rows: list[dict], path: Path) -> None:
     clients = [r["clients"] for r in rows]
     figure, (latency, rate) = plt.subplots(1, 2, figsize=(10, 4))
-    for name, colour in (("batched", "tab:blue"), ("unbatched", "tab:orange")):
+    for index, name in enumerate(_server_names(rows)):
+        colour = f"C{index}"  # matplotlib's colour cycle
         latency.plot(clients, [r[f"{name}_p50_ms"] for r in rows], "o-", color=colour, label=f"{name} p50")
         latency.plot(clients, [r[f"{name}_p90_ms"] for r in rows], "o--", color=colour, alpha=0.5, label=f"{name} p90")
         rate.plot(clients, [r[f"{name}_requests_per_s"] for r in rows], "o-", color=colour, label=name)

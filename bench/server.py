@@ -21,6 +21,8 @@ START_TIMEOUT_S = 120
 # What turns /act batching off: with a zero window the batcher still drains requests already queued into one
 # pass, so one row per pass is what makes every request its own forward pass.
 UNBATCHED_FLAGS = ("--act-batch-window-ms", "0", "--act-max-batch-rows", "1")
+# One uvicorn worker process per core of this machine's two: past one event loop's ceiling.
+TWO_WORKER_FLAGS = ("--workers", "2", "--rollout-workers", "1")
 
 
 def _sample(name: str) -> str:
@@ -56,6 +58,11 @@ class Server:
                 self.close()
                 raise RuntimeError(f"server {self.flags} did not start: {log}")
             time.sleep(0.1)
+
+    @property
+    def one_process(self) -> bool:
+        """Whether /metrics counts all of the server: each uvicorn worker answers a scrape with its own."""
+        return "--workers" not in self.flags
 
     def metric(self, name: str) -> float:
         """The sum of a /metrics sample over its labels (0 if absent), e.g. "bfm_act_batch_requests_count"."""

@@ -73,7 +73,8 @@ def act_throughput(
     servers: dict[str, Server], obs_dim: int, z_dim: int, levels: tuple[int, ...], seconds: float, rounds: int
 ) -> dict:
     """Every (server, clients) pair once per round, in turns, from `bench.loadgen` (wrk where installed); mean
-    requests per forward pass from /metrics; latency percentiles are medians over the rounds."""
+    requests per forward pass from /metrics (None for a server of several processes: a scrape sees one);
+    latency percentiles are medians over the rounds."""
     body = _act_body(obs_dim, z_dim)
     rates: dict[str, list[float]] = {}
     latencies: dict[str, list[tuple[float, float]]] = {}  # (p50, p90) per round
@@ -82,14 +83,16 @@ def act_throughput(
         for clients in levels:
             for name, server in servers.items():
                 key = f"{name}@{clients}"
-                before = server.settled_metrics(*BATCH_SERIES)
+                counted = server.one_process
+                before = server.settled_metrics(*BATCH_SERIES) if counted else None
                 load = loadgen.act_load(server.port, body, clients, seconds)
-                after = server.settled_metrics(*BATCH_SERIES)
                 rates.setdefault(key, []).append(load.requests_per_s)
                 latencies.setdefault(key, []).append((load.p50_s, load.p90_s))
-                totals = batches.setdefault(key, [0.0, 0.0])
-                totals[0] += after[0] - before[0]
-                totals[1] += after[1] - before[1]
+                if counted:
+                    after = server.settled_metrics(*BATCH_SERIES)
+                    totals = batches.setdefault(key, [0.0, 0.0])
+                    totals[0] += after[0] - before[0]
+                    totals[1] += after[1] - before[1]
     samples = Rounds(rates)
     table = []
     for clients in levels:
@@ -99,12 +102,20 @@ def act_throughput(
             row[f"{name}_requests_per_s"] = samples.median(key)
             p50, p90 = np.median(latencies[key], axis=0)
             row[f"{name}_p50_ms"], row[f"{name}_p90_ms"] = 1e3 * float(p50), 1e3 * float(p90)
-            row[f"{name}_requests_per_pass"] = batches[key][0] / max(batches[key][1], 1.0)
+            row[f"{name}_requests_per_pass"] = batches[key][0] / max(batches[key][1], 1.0) if key in batches else None
         table.append(row)
     ratios = [
         samples.ratio(f"batched@{c}", f"unbatched@{c}", f"/act throughput, {c} clients: batched / unbatched")
         for c in levels
     ]
+    if "two_workers" in servers:
+        ratios.append(
+            samples.ratio(
+                f"two_workers@{levels[-1]}",
+                f"batched@{levels[-1]}",
+                f"/act throughput, {levels[-1]} clients: 2 worker processes / 1",
+            )
+        )
     ratios += [
         samples.ratio(
             f"{name}@{levels[-1]}",

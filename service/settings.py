@@ -53,7 +53,14 @@ class Settings(BaseSettings):
     max_batch: int = Field(1024, ge=1, le=65_536, description="most rows of one /act or /value request")
     max_samples: int = Field(100_000, ge=1, le=1_000_000, description="most reward samples of one request")
     max_clip_frames: int = Field(10_000, ge=1, le=100_000, description="most frames of a tracking clip")
-    act_batch_window_ms: float = Field(1.0, ge=0.0, le=100.0, description="how long /act waits to batch others")
+    act_batch_window_ms: float = Field(
+        0.25,
+        ge=0.0,
+        le=100.0,
+        description="how long /act waits for others to share a forward pass, once others are outstanding; a pass "
+        "already takes whatever queued while the last one ran, so a short window is enough (at 4 and 16 "
+        "closed-loop clients 0.25 ms served 1.3-1.6x the requests of 1 ms, at 64 about 1.1x)",
+    )
     act_max_batch_rows: int = Field(4096, ge=1, le=65_536, description="rows that end a batching window early")
     api_key: SecretStr | None = Field(
         None, description="if set, every route but health needs X-API-Key (prefer the variable: flags show in ps)"

@@ -56,6 +56,7 @@ def test_quick_suite_writes_results_with_finite_positive_ratios(tmp_path):
     assert levels == [1, 4, 16, 64]
     for row in results["sections"]["act_throughput"]["figures"]["by_clients"]:
         assert row["unbatched_requests_per_pass"] == 1.0  # the unbatched server never shared a pass
+        assert row["two_workers_requests_per_s"] > 0 and row["two_workers_requests_per_pass"] is None
     markdown = (tmp_path / "results.md").read_text()
     assert "| comparison | ratio |" in markdown and results["machine"]["cpu"] in markdown
     assert all(r["label"] in markdown for r in ratios)

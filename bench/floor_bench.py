@@ -2,12 +2,14 @@
 WebSocket echo of the same message plus in-process `act` on one observation (what no served round trip can
 beat: the bytes must cross, the model must run). In a tight loop the act's weights stay in the core's caches;
 after a network round trip they do not, and the same act costs about twice as much (measured: 0.17 against
-0.32-0.45 ms), so the floor is also given as one call that echoes and then acts. Measured: WS /act/stream
+0.32-0.45 ms), so the floor is also given as one call that echoes and then acts, and the act alone after
+the process slept 0.1 ms (no network: the core idled, as a server's does between frames). Measured: WS /act/stream
 with a bare websockets client and through the SDK's `act_stream`, and POST /act from a minimal keep-alive
 `http.client` client.
 
-The echo server (bench/echo.py) is started here, next to the service, so that both are measured in the
-same run on the same machine; calls take turns in rounds and each round's median call is kept.
+The echo server (bench/echo.py) and the least server that acts (bench/least_server.py: uvicorn, decode, act,
+encode, nothing else) are started here, next to the service, so that all are measured in the same run on the
+same machine; calls take turns in rounds and each round's median call is kept.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import http.client
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -28,77 +31,102 @@ from bench.timing import Rounds, median_call_seconds
 from service.testing import free_port
 
 START_TIMEOUT_S = 30
+IDLE_S = 1e-4  # about what a served act waits between a closed loop's frames (the echo's round trip)
 
 
-def _echo_server() -> tuple[subprocess.Popen, str]:
+def _server(*args: str) -> tuple[subprocess.Popen, int]:
+    """`python -m ARGS PORT` on a free port, once it accepts a WebSocket."""
     port = free_port()
-    process = subprocess.Popen([sys.executable, "-m", "bench.echo", str(port)], cwd=ROOT)
+    process = subprocess.Popen([sys.executable, "-m", *args, str(port)], cwd=ROOT)
     deadline = time.monotonic() + START_TIMEOUT_S
     while True:
         try:
             connect(f"ws://127.0.0.1:{port}", compression=None).close()
-            return process, f"ws://127.0.0.1:{port}"
+            return process, port
         except OSError:
             if process.poll() is not None or time.monotonic() > deadline:
                 process.kill()
-                raise RuntimeError("the echo server did not start") from None
+                raise RuntimeError(f"{args[0]} did not start") from None
             time.sleep(0.05)
 
 
-def wire_floor(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
+def wire_floor(bfm: model.BFM, checkpoint: Path, url: str, calls: int, rounds: int) -> dict:
     obs, z = np.zeros(bfm.obs_dim, np.float32), bfm.sample_z(1, torch.Generator().manual_seed(0)).numpy()[0]
     frame = codec.packb({"obs": obs})  # what a closed loop sends once z is set
     body = codec.packb({"obs": obs, "z": z})
     headers = {"Content-Type": codec.MSGPACK, "Accept": codec.MSGPACK}
     host, port = url.removeprefix("http://").split(":")
-    echo_process, echo_url = _echo_server()
+    echo_process, echo_port = _server("bench.echo")
+    least_process, least_port = _server("bench.least_server", str(checkpoint))
     try:
         with (
-            connect(echo_url, compression=None) as echo,
+            connect(f"ws://127.0.0.1:{echo_port}", compression=None) as echo,
             connect(url.replace("http", "ws") + "/act/stream", compression=None) as stream,
+            connect(f"ws://127.0.0.1:{least_port}/act/stream", compression=None) as least_stream,
             Client(url) as client,
             client.act_stream(z) as sdk_stream,
         ):
-            stream.send(codec.packb({"obs": obs, "z": z}))
-            stream.recv()
+            for opened in (stream, least_stream):
+                opened.send(codec.packb({"obs": obs, "z": z}))
+                opened.recv()
             sdk_stream.send(obs)  # z goes with the first frame
             keep_alive = http.client.HTTPConnection(host, int(port))
+            least_keep_alive = http.client.HTTPConnection("127.0.0.1", least_port)
 
             def echo_call() -> None:
                 echo.send(frame)
                 echo.recv()
 
-            def stream_call() -> None:
-                stream.send(frame)
-                codec.unpackb(stream.recv())
+            def stream_call(opened=stream) -> None:
+                opened.send(frame)
+                codec.unpackb(opened.recv())
 
             def echo_then_act() -> None:  # the act timed as a served one runs: right after bytes crossed
                 echo_call()
                 bfm.act(obs, z).numpy()
 
-            def http_call() -> None:
-                keep_alive.request("POST", "/act", body=body, headers=headers)
-                answer = keep_alive.getresponse()
-                codec.unpackb(answer.read())
+            def idle() -> None:
+                time.sleep(IDLE_S)
+
+            def idle_then_act() -> None:
+                idle()
+                bfm.act(obs, z).numpy()
+
+            def http_call(connection=keep_alive) -> None:
+                connection.request("POST", "/act", body=body, headers=headers)
+                codec.unpackb(connection.getresponse().read())
 
             times = Rounds.timed(
                 {
                     "echo": echo_call,
                     "in_process": lambda: bfm.act(obs, z).numpy(),
                     "echo_then_act": echo_then_act,
+                    "idle": idle,
+                    "idle_then_act": idle_then_act,
                     "ws_act_stream": stream_call,
                     "sdk_act_stream": lambda: sdk_stream.send(obs),
                     "http_client_act": http_call,
+                    "least_ws_act_stream": lambda: stream_call(least_stream),
+                    "least_http_client_act": lambda: http_call(least_keep_alive),
                 },
                 calls,
                 rounds,
                 per_call=median_call_seconds,
             )
             keep_alive.close()
+            least_keep_alive.close()
     finally:
-        echo_process.terminate()
-        echo_process.wait(timeout=10)
-    floor = Rounds({**times.samples, "floor": list(np.add(times.samples["echo"], times.samples["in_process"]))})
+        for process in (echo_process, least_process):
+            process.terminate()
+            process.wait(timeout=10)
+    samples = times.samples
+    floor = Rounds(
+        {
+            **samples,
+            "floor": list(np.add(samples["echo"], samples["in_process"])),
+            "act_after_idle": list(np.subtract(samples["idle_then_act"], samples["idle"])),
+        }
+    )
     return {
         "figures": {f"{name}_ms": 1e3 * floor.median(name) for name in floor.samples},
         "ratios": [
@@ -113,6 +141,10 @@ def wire_floor(bfm: model.BFM, url: str, calls: int, rounds: int) -> dict:
                 "echo_then_act",
                 "WS /act/stream round trip, bare client / (an echo, then act, in one call)",
             ),
+            floor.ratio("act_after_idle", "in_process", "in-process act after 0.1 ms idle / in a tight loop"),
+            floor.ratio("ws_act_stream", "least_ws_act_stream", "WS /act/stream round trip / the least server's"),
+            floor.ratio("http_client_act", "least_http_client_act", "POST /act from http.client / the least server's"),
+            floor.ratio("least_ws_act_stream", "floor", "the least server's WS round trip / (echo + in-process act)"),
         ],
         "samples": floor.samples,
     }

@@ -108,7 +108,7 @@ def run(checkpoint: Path, budget: Budget = FULL, only: set[str] | None = None) -
 
     served = {
         "act_latency": lambda url: act_latency(bfm, url, b.latency_calls, b.rounds),
-        "wire_floor": lambda url: wire_floor(bfm, url, b.floor_calls, b.rounds),
+        "wire_floor": lambda url: wire_floor(bfm, checkpoint, url, b.floor_calls, b.rounds),
         "control_beside_bulk": lambda url: control_beside_bulk(
             servers["batched"].port, bfm.obs_dim, bfm.z_dim, b.control_s, b.control_rounds
         ),

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import signal
 from typing import NamedTuple
 
 import numpy as np
@@ -61,6 +62,7 @@ class LocalEnvs:
 
 def _worker(conn, spec: dict, n: int) -> None:
     """A worker process: owns n envs and answers reset and step requests until told to close."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the trainer stops us in turn
     envs = LocalEnvs(spec, n)
     while True:
         command, payload = conn.recv()

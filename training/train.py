@@ -7,13 +7,18 @@
 Writes to the run folder: `log.jsonl` (losses, data statistics, quick evaluations), `snapshot.pt` (everything
 needed to resume, written atomically every few minutes), `checkpoint/` (the latest model in the public layout
 plus our metadata and inference buffer), `best/` (the best by quick evaluation) and `training.png`.
+SIGTERM or Ctrl-C ends a run as its budget would: the update in progress, then the snapshot and checkpoint.
 """
 
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +40,27 @@ QUICK_EVAL_KEYS = (
     "standing/upright/zero_shot",
     "standing/wins/zero_shot",
 )
+
+
+@contextmanager
+def stop_requests() -> Iterator[threading.Event]:
+    """An event the first SIGTERM or SIGINT sets (a machine being stopped, Ctrl-C), so that the run ends as its
+    time budget would end it: a snapshot and a checkpoint, nothing lost. A second signal acts as it would have."""
+    stop = threading.Event()
+    previous: dict[int, object] = {}
+
+    def request_stop(signum: int, frame) -> None:
+        stop.set()
+        signal.signal(signum, previous[signum])
+
+    if threading.current_thread() is threading.main_thread():  # where Python lets a handler be installed
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            previous[signum] = signal.signal(signum, request_stop)
+    try:
+        yield stop
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def record_motions(cfg: TrainConfig, env, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
@@ -172,8 +198,20 @@ class Run:
     def train(self) -> Path:
         cfg = self.cfg
         start = time.monotonic() - self.wall_s
-        last_snapshot = time.monotonic()
         progress = tqdm(total=cfg.total_updates, initial=self.agent.updates, desc="updates", mininterval=5)
+        with stop_requests() as stop:
+            self._loop(progress, start, stop)
+        progress.close()
+        self.collector.close()
+        self.snapshot()
+        checkpoint = self.export(self.dir / "checkpoint")
+        plot_log(self.dir / "log.jsonl", self.dir / "training.png")
+        return checkpoint
+
+    def _loop(self, progress: tqdm, start: float, stop: threading.Event) -> None:
+        """Updates until the budget (updates or minutes) is spent or a stop is requested."""
+        cfg = self.cfg
+        last_snapshot = time.monotonic()
         while self.agent.updates < cfg.total_updates:
             before = self.agent.updates
             metrics = self.step()
@@ -189,12 +227,9 @@ class Run:
                 last_snapshot = time.monotonic()
             if cfg.minutes and self.wall_s > 60 * cfg.minutes:
                 break
-        progress.close()
-        self.collector.close()
-        self.snapshot()
-        checkpoint = self.export(self.dir / "checkpoint")
-        plot_log(self.dir / "log.jsonl", self.dir / "training.png")
-        return checkpoint
+            if stop.is_set():
+                progress.write(f"stopping on a signal at {self.agent.updates} updates: snapshot and checkpoint")
+                break
 
     def data_stats(self) -> dict[str, float]:
         recent = self.buffer.arrays["next_qpos"][max(0, self.buffer.cursor - 5000) : self.buffer.cursor]

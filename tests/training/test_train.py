@@ -1,13 +1,18 @@
 """The trainer on tiny configs: the FB loss goes down, runs resume, and exports load as frozen models."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 import torch
-from training_helpers import tiny
+from training_helpers import tiny, tiny_args
 
 import model
 from service.settings import Settings
@@ -80,6 +85,40 @@ def test_resume_continues_from_the_snapshot(tmp_path):
         resumed.agent.updates == 25
         and model.load(tmp_path / "run" / "checkpoint").metadata["training"]["updates"] == 25
     )
+
+
+@pytest.mark.parametrize(("signum", "workers"), [(signal.SIGTERM, 0), (signal.SIGINT, 1)])
+def test_a_signal_ends_the_run_with_a_snapshot_and_a_checkpoint(tmp_path, signum, workers):
+    # A machine being stopped sends SIGTERM; Ctrl-C sends SIGINT to the trainer and its collection workers.
+    run_dir = tmp_path / "run"
+    args = tiny_args(tmp_path, total_updates=1_000_000, workers=workers, num_envs=2)
+    trainer = subprocess.Popen(
+        [sys.executable, "-m", "training.train", *args],
+        cwd=Path(__file__).resolve().parents[2],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,  # the signal goes where the test sends it, as a terminal sends it to a group
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not (run_dir / "log.jsonl").is_file() or len((run_dir / "log.jsonl").read_text().splitlines()) < 2:
+            assert trainer.poll() is None and time.monotonic() < deadline, trainer.communicate()[0][-2000:]
+            time.sleep(0.2)
+        if signum == signal.SIGINT:
+            os.killpg(trainer.pid, signum)  # the whole group, workers included, as Ctrl-C does
+        else:
+            trainer.send_signal(signum)
+        output = trainer.communicate(timeout=120)[0]
+    finally:
+        if trainer.poll() is None:
+            os.killpg(trainer.pid, signal.SIGKILL)
+    assert trainer.returncode == 0, output[-2000:]
+    assert "stopping on a signal" in output
+    logged = json.loads((run_dir / "log.jsonl").read_text().splitlines()[-1])["updates"]
+    exported = model.load(run_dir / "checkpoint").metadata["training"]["updates"]
+    resumed = Run(tiny(tmp_path, total_updates=1_000_000))
+    assert 10 <= logged <= exported == resumed.agent.updates < 1_000_000
 
 
 def test_a_resumed_run_takes_changed_learning_rates_and_logs_the_change(tmp_path):

@@ -3,8 +3,8 @@
 from training.config import TrainConfig
 
 
-def tiny(tmp_path, **overrides) -> TrainConfig:
-    options = {
+def _tiny_options(tmp_path, overrides: dict) -> dict:
+    return {
         "run_dir": str(tmp_path / "run"),
         "num_envs": 2,
         "z_dim": 8,
@@ -20,5 +20,13 @@ def tiny(tmp_path, **overrides) -> TrainConfig:
         "log_every": 5,
         "snapshot_minutes": 1e9,
         "total_updates": 20,
-    }
-    return TrainConfig(**(options | overrides))
+    } | overrides
+
+
+def tiny(tmp_path, **overrides) -> TrainConfig:
+    return TrainConfig(**_tiny_options(tmp_path, overrides))
+
+
+def tiny_args(tmp_path, **overrides) -> list[str]:
+    """The same config as `python -m training.train` flags."""
+    return [f"--{name.replace('_', '-')}={value}" for name, value in _tiny_options(tmp_path, overrides).items()]

@@ -3,7 +3,7 @@ WebSocket echo of the same message plus in-process `act` on one observation (wha
 beat: the bytes must cross, the model must run). In a tight loop the act's weights stay in the core's caches;
 after a network round trip they do not, and the same act costs about twice as much (measured: 0.17 against
 0.32-0.45 ms), so the floor is also given as one call that echoes and then acts, and the act alone after
-the process slept 0.1 ms (no network: the core idled, as a server's does between frames). Measured: WS /act/stream
+a 0.1 ms sleep (no network: the core idled, as a server's does between frames). Measured: WS /act/stream
 with a bare websockets client and through the SDK's `act_stream`, and POST /act from a minimal keep-alive
 `http.client` client.
 
@@ -15,9 +15,8 @@ same machine; calls take turns in rounds and each round's median call is kept.
 from __future__ import annotations
 
 import http.client
-import subprocess
-import sys
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -26,28 +25,28 @@ from bfm_client import Client, codec
 from websockets.sync.client import connect
 
 import model
-from bench.server import ROOT
+from bench.server import Process
 from bench.timing import Rounds, median_call_seconds
 from service.testing import free_port
 
-START_TIMEOUT_S = 30
-IDLE_S = 1e-4  # about what a served act waits between a closed loop's frames (the echo's round trip)
+IDLE_S = 1e-4  # a sleep of about the echo's round trip (the OS rounds it up: `idle_ms` is what it took)
 
 
-def _server(*args: str) -> tuple[subprocess.Popen, int]:
-    """`python -m ARGS PORT` on a free port, once it accepts a WebSocket."""
+def _ws_server(stack: ExitStack, *args: str) -> int:
+    """`python -m ARGS PORT` on a free port, closed with `stack`, once it accepts a WebSocket."""
     port = free_port()
-    process = subprocess.Popen([sys.executable, "-m", *args, str(port)], cwd=ROOT)
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while True:
+    process = Process(*args, str(port))
+    stack.callback(process.close)
+
+    def accepts() -> bool:
         try:
             connect(f"ws://127.0.0.1:{port}", compression=None).close()
-            return process, port
+            return True
         except OSError:
-            if process.poll() is not None or time.monotonic() > deadline:
-                process.kill()
-                raise RuntimeError(f"{args[0]} did not start") from None
-            time.sleep(0.05)
+            return False
+
+    process.wait_until(accepts)
+    return port
 
 
 def wire_floor(bfm: model.BFM, checkpoint: Path, url: str, calls: int, rounds: int) -> dict:
@@ -56,9 +55,9 @@ def wire_floor(bfm: model.BFM, checkpoint: Path, url: str, calls: int, rounds: i
     body = codec.packb({"obs": obs, "z": z})
     headers = {"Content-Type": codec.MSGPACK, "Accept": codec.MSGPACK}
     host, port = url.removeprefix("http://").split(":")
-    echo_process, echo_port = _server("bench.echo")
-    least_process, least_port = _server("bench.least_server", str(checkpoint))
-    try:
+    with ExitStack() as servers:
+        echo_port = _ws_server(servers, "bench.echo")
+        least_port = _ws_server(servers, "bench.least_server", str(checkpoint))
         with (
             connect(f"ws://127.0.0.1:{echo_port}", compression=None) as echo,
             connect(url.replace("http", "ws") + "/act/stream", compression=None) as stream,
@@ -115,10 +114,6 @@ def wire_floor(bfm: model.BFM, checkpoint: Path, url: str, calls: int, rounds: i
             )
             keep_alive.close()
             least_keep_alive.close()
-    finally:
-        for process in (echo_process, least_process):
-            process.terminate()
-            process.wait(timeout=10)
     samples = times.samples
     floor = Rounds(
         {
@@ -141,7 +136,7 @@ def wire_floor(bfm: model.BFM, checkpoint: Path, url: str, calls: int, rounds: i
                 "echo_then_act",
                 "WS /act/stream round trip, bare client / (an echo, then act, in one call)",
             ),
-            floor.ratio("act_after_idle", "in_process", "in-process act after 0.1 ms idle / in a tight loop"),
+            floor.ratio("act_after_idle", "in_process", "in-process act after a 0.1 ms sleep / in a tight loop"),
             floor.ratio("ws_act_stream", "least_ws_act_stream", "WS /act/stream round trip / the least server's"),
             floor.ratio("http_client_act", "least_http_client_act", "POST /act from http.client / the least server's"),
             floor.ratio("least_ws_act_stream", "floor", "the least server's WS round trip / (echo + in-process act)"),

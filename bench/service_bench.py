@@ -5,6 +5,8 @@ Run through `python -m bench`, which starts the servers; these functions only ne
 
 from __future__ import annotations
 
+import time
+
 import httpx
 import numpy as np
 import torch
@@ -67,6 +69,7 @@ def _act_body(obs_dim: int, z_dim: int) -> bytes:
 
 
 BATCH_SERIES = ("bfm_act_batch_requests_sum", "bfm_act_batch_requests_count")  # requests, passes
+IN_FLIGHT_S = 0.2  # far more than 64 requests take to be answered
 
 
 def act_throughput(
@@ -93,6 +96,8 @@ def act_throughput(
                     totals = batches.setdefault(key, [0.0, 0.0])
                     totals[0] += after[0] - before[0]
                     totals[1] += after[1] - before[1]
+                else:
+                    time.sleep(IN_FLIGHT_S)  # what settling waits for: the requests wrk left in flight
     samples = Rounds(rates)
     table = []
     for clients in levels:
@@ -108,6 +113,13 @@ def act_throughput(
         samples.ratio(f"batched@{c}", f"unbatched@{c}", f"/act throughput, {c} clients: batched / unbatched")
         for c in levels
     ]
+    if "window_1ms" in servers:
+        ratios += [
+            samples.ratio(
+                f"batched@{c}", f"window_1ms@{c}", f"/act throughput, {c} clients: 0.25 ms batching window / 1 ms"
+            )
+            for c in levels
+        ]
     if "two_workers" in servers:
         ratios.append(
             samples.ratio(

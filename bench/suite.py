@@ -1,5 +1,5 @@
-"""Every measurement in one run: the in-process ones first, then servers side by side (batched, unbatched, and
-batched in two worker processes for the throughput section).
+"""Every measurement in one run: the in-process ones first, then servers side by side (batched; for the
+throughput section also unbatched, batched in two worker processes, and batched with the former 1 ms window).
 
 `Budget` bounds the counts and times; `QUICK` is the smoke test's, `FULL` the report's (a few minutes).
 """
@@ -21,7 +21,7 @@ from bench.floor_bench import wire_floor
 from bench.model_bench import s1_model_figures
 from bench.relabel import named_reward_inference, vectorised_vs_suite
 from bench.rollout_bench import rollout_concurrency, rollout_modes
-from bench.server import TWO_WORKER_FLAGS, UNBATCHED_FLAGS, Server
+from bench.server import TWO_WORKER_FLAGS, UNBATCHED_FLAGS, WINDOW_1MS_FLAGS, Server
 from bench.service_bench import act_latency, act_throughput
 
 
@@ -71,7 +71,7 @@ TITLES = {
     "act_latency": "/act latency against in-process act",
     "wire_floor": "One observation's round trip against the wire's floor (a WebSocket echo + in-process act)",
     "control_beside_bulk": "Control-rate /act clients alone and beside bulk reward inference",
-    "act_throughput": "/act throughput with concurrent clients: batched, unbatched, batched in 2 worker processes",
+    "act_throughput": "/act throughput with concurrent clients: batched, unbatched, 2 worker processes, 1 ms window",
     "rollout_modes": "Rollout steps per second: in-process, served, recorded",
     "rollout_concurrency": "Rollouts at once",
     "reward_inference": "Named reward inference: repeated against first (z cache), cached buffer against recomputing B",
@@ -127,6 +127,7 @@ def run(checkpoint: Path, budget: Budget = FULL, only: set[str] | None = None) -
     if "act_throughput" in wanted:
         servers["unbatched"] = Server(checkpoint, *UNBATCHED_FLAGS)
         servers["two_workers"] = Server(checkpoint, *TWO_WORKER_FLAGS)
+        servers["window_1ms"] = Server(checkpoint, *WINDOW_1MS_FLAGS)
     try:
         for server in servers.values():
             server.wait_ready()

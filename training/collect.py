@@ -62,7 +62,9 @@ class LocalEnvs:
 
 def _worker(conn, spec: dict, n: int) -> None:
     """A worker process: owns n envs and answers reset and step requests until told to close."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the trainer stops us in turn
+    # Ctrl-C, and a machine being stopped, signal the whole group: the trainer finishes and then closes us.
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
     envs = LocalEnvs(spec, n)
     while True:
         command, payload = conn.recv()

@@ -55,7 +55,7 @@ def stop_requests() -> Iterator[threading.Event]:
 
     if threading.current_thread() is threading.main_thread():  # where Python lets a handler be installed
         for signum in (signal.SIGTERM, signal.SIGINT):
-            previous[signum] = signal.signal(signum, request_stop)
+            previous[signum] = signal.signal(signum, request_stop) or signal.SIG_DFL  # None: one set from C
     try:
         yield stop
     finally:
@@ -199,13 +199,13 @@ class Run:
         cfg = self.cfg
         start = time.monotonic() - self.wall_s
         progress = tqdm(total=cfg.total_updates, initial=self.agent.updates, desc="updates", mininterval=5)
-        with stop_requests() as stop:
+        with stop_requests() as stop:  # through the writes too: a signal then waits for them
             self._loop(progress, start, stop)
-        progress.close()
-        self.collector.close()
-        self.snapshot()
-        checkpoint = self.export(self.dir / "checkpoint")
-        plot_log(self.dir / "log.jsonl", self.dir / "training.png")
+            progress.close()
+            self.collector.close()
+            self.snapshot()
+            checkpoint = self.export(self.dir / "checkpoint")
+            plot_log(self.dir / "log.jsonl", self.dir / "training.png")
         return checkpoint
 
     def _loop(self, progress: tqdm, start: float, stop: threading.Event) -> None:

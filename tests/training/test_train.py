@@ -87,34 +87,34 @@ def test_resume_continues_from_the_snapshot(tmp_path):
     )
 
 
-@pytest.mark.parametrize(("signum", "workers"), [(signal.SIGTERM, 0), (signal.SIGINT, 1)])
-def test_a_signal_ends_the_run_with_a_snapshot_and_a_checkpoint(tmp_path, signum, workers):
-    # A machine being stopped sends SIGTERM; Ctrl-C sends SIGINT to the trainer and its collection workers.
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_ends_the_run_with_a_snapshot_and_a_checkpoint(tmp_path, signum):
+    # A machine being stopped sends SIGTERM, Ctrl-C sends SIGINT: to the trainer and its collection worker.
     run_dir = tmp_path / "run"
-    args = tiny_args(tmp_path, total_updates=1_000_000, workers=workers, num_envs=2)
-    trainer = subprocess.Popen(
-        [sys.executable, "-m", "training.train", *args],
-        cwd=Path(__file__).resolve().parents[2],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,  # the signal goes where the test sends it, as a terminal sends it to a group
-    )
-    try:
-        deadline = time.monotonic() + 120
-        while not (run_dir / "log.jsonl").is_file() or len((run_dir / "log.jsonl").read_text().splitlines()) < 2:
-            assert trainer.poll() is None and time.monotonic() < deadline, trainer.communicate()[0][-2000:]
-            time.sleep(0.2)
-        if signum == signal.SIGINT:
-            os.killpg(trainer.pid, signum)  # the whole group, workers included, as Ctrl-C does
-        else:
-            trainer.send_signal(signum)
-        output = trainer.communicate(timeout=120)[0]
-    finally:
-        if trainer.poll() is None:
-            os.killpg(trainer.pid, signal.SIGKILL)
-    assert trainer.returncode == 0, output[-2000:]
-    assert "stopping on a signal" in output
+    args = tiny_args(tmp_path, total_updates=1_000_000, workers=1)
+    with (tmp_path / "output").open("w+") as output:
+        trainer = subprocess.Popen(
+            [sys.executable, "-m", "training.train", *args],
+            cwd=Path(__file__).resolve().parents[2],
+            stdout=output,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # its own process group, as a terminal's or a service manager's
+        )
+        try:
+            deadline = time.monotonic() + 120
+            while not (run_dir / "log.jsonl").is_file() or len((run_dir / "log.jsonl").read_text().splitlines()) < 2:
+                assert trainer.poll() is None and time.monotonic() < deadline, "the trainer did not start training"
+                time.sleep(0.2)
+            os.killpg(trainer.pid, signum)
+            trainer.wait(timeout=120)
+        finally:
+            if trainer.poll() is None:
+                os.killpg(trainer.pid, signal.SIGKILL)
+                trainer.wait()
+            output.seek(0)
+            printed = output.read()
+    assert trainer.returncode == 0, printed[-2000:]
+    assert "stopping on a signal" in printed
     logged = json.loads((run_dir / "log.jsonl").read_text().splitlines()[-1])["updates"]
     exported = model.load(run_dir / "checkpoint").metadata["training"]["updates"]
     resumed = Run(tiny(tmp_path, total_updates=1_000_000))

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 
 from service.testing import free_port
@@ -73,46 +74,64 @@ def test_the_real_command_prints_no_traceback(tmp_path):
     assert result.stderr.strip().count("\n") == 0 and "nope" in result.stderr, result.stderr
 
 
-@pytest.mark.parametrize("access_log", [False, True])
-def test_python_m_service_serves_on_loopback(tiny_checkpoint, access_log):
+def start_service(*args: str, env: dict[str, str] | None = None) -> tuple[subprocess.Popen, str]:
+    """`python -m service ARGS --port <free>`, once /readyz answers 200 (its rollout workers loaded), and its URL."""
     port = free_port()
-    env = {**os.environ, "BFM_MAX_STEPS": "7"}
     process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "service",
-            "--checkpoint",
-            str(tiny_checkpoint),
-            "--port",
-            str(port),
-            "--access-log",
-            str(access_log).lower(),
-        ],
+        [sys.executable, "-m", "service", *args, "--port", str(port)],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
+                return process, f"http://127.0.0.1:{port}"
+        except httpx.TransportError:
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            process.kill()
+            raise AssertionError(f"the server did not become ready: {process.communicate()[1][-2000:]}")
+        time.sleep(0.2)
+
+
+@pytest.mark.parametrize("access_log", [False, True])
+def test_python_m_service_serves_on_loopback(tiny_checkpoint, access_log):
+    env = {**os.environ, "BFM_MAX_STEPS": "7"}
+    process, url = start_service("--checkpoint", str(tiny_checkpoint), "--access-log", str(access_log).lower(), env=env)
     try:
-        deadline = time.monotonic() + 120  # ready includes its rollout worker processes having loaded
-        while True:
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert process.poll() is None, process.communicate()[1]
-            assert time.monotonic() < deadline, "the server did not become ready"
-            time.sleep(0.2)
-        info = httpx.get(f"http://127.0.0.1:{port}/model").json()
+        info = httpx.get(f"{url}/model").json()
         assert info["limits"]["max_steps"] == 7  # the environment variable reached the settings
     finally:
         process.terminate()
         output = "".join(process.communicate(timeout=30))  # uvicorn writes its access lines to stdout
     # At the default log level a line per request only where asked for (it costs the event loop).
     assert ('"GET /model HTTP/1.1" 200' in output) == access_log, output
+
+
+def test_two_worker_processes_share_the_port_with_every_flag(tiny_checkpoint, bfm):
+    # Each uvicorn worker builds its settings from the environment: a flag must reach both.
+    process, url = start_service(
+        "--checkpoint", str(tiny_checkpoint), "--workers", "2", "--rollout-workers", "1", "--max-steps", "7"
+    )
+    try:
+        replicas, deadline = set(), time.monotonic() + 30
+        obs, z = np.zeros(67, np.float32), np.ones(bfm.z_dim, np.float32)
+        while len(replicas) < 2 and time.monotonic() < deadline:
+            with httpx.Client(base_url=url) as client:  # a new connection: the kernel picks a worker
+                answer = client.post("/act", json={"obs": obs.tolist(), "z": z.tolist()})
+                assert answer.status_code == 200, answer.text
+                np.testing.assert_allclose(answer.json()["action"], bfm.act(obs, z).numpy()[0], atol=1e-5)
+                assert client.get("/model").json()["limits"]["max_steps"] == 7
+                replicas.add(answer.headers["x-bfm-replica"])
+        assert len(replicas) == 2, replicas
+    finally:
+        process.terminate()
+        process.communicate(timeout=30)
+    assert process.returncode == 0
 
 
 def test_every_setting_is_a_flag_and_a_flag_wins_over_its_variable(monkeypatch):

@@ -58,8 +58,8 @@ class Settings(BaseSettings):
         ge=0.0,
         le=100.0,
         description="how long /act waits for others to share a forward pass, once others are outstanding; a pass "
-        "already takes whatever queued while the last one ran, so a short window is enough (at 4 and 16 "
-        "closed-loop clients 0.25 ms served 1.3-1.6x the requests of 1 ms, at 64 about 1.1x)",
+        "already takes whatever queued while the last one ran, so a short window is enough (python -m bench: "
+        "at 4, 16 and 64 closed-loop connections 0.25 ms served 1.2, 1.16 and 1.08x the requests of 1 ms)",
     )
     act_max_batch_rows: int = Field(4096, ge=1, le=65_536, description="rows that end a batching window early")
     api_key: SecretStr | None = Field(

@@ -55,7 +55,7 @@ class Process:
                 self.stderr.seek(0)
                 log = self.stderr.read()[-2000:]
                 self.close()
-                raise RuntimeError(f"{' '.join(self.args[:1])} {self.args[1:]} did not start: {log}")
+                raise RuntimeError(f"python -m {' '.join(self.args)} did not start: {log}")
             time.sleep(0.05)
 
     def close(self) -> None:

@@ -83,6 +83,7 @@ class TrainConfig:
     log_every: int = 200
     snapshot_minutes: float = 5.0
     eval_every: int = 5_000  # updates between quick evaluations, the best kept in best/ (0: never; ~40 s each)
+    keep_evaluated: bool = False  # also keep every evaluated checkpoint, in evaluated/<updates>/ (~18 MB each)
     buffer_export_size: int = 50_000  # states shipped with the checkpoint for reward relabelling
 
     def to_dict(self) -> dict[str, Any]:

@@ -6,13 +6,15 @@
 
 Writes to the run folder: `log.jsonl` (losses, data statistics, quick evaluations), `snapshot.pt` (everything
 needed to resume, written atomically every few minutes), `checkpoint/` (the latest model in the public layout
-plus our metadata and inference buffer), `best/` (the best by quick evaluation) and `training.png`.
+plus our metadata and inference buffer), `best/` (the best by quick evaluation), with `--keep-evaluated` every
+evaluated checkpoint in `evaluated/<updates>/`, and `training.png`.
 SIGTERM or Ctrl-C ends a run as its budget would: the update in progress, then the snapshot and checkpoint.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import threading
@@ -296,6 +298,8 @@ class Run:
         from training.evaluate import EvalConfig, evaluate  # the rollout machinery is only needed here
 
         folder = self.export(self.dir / "checkpoint")
+        if self.cfg.keep_evaluated:  # the quick evaluation ranks too coarsely to be the only pick
+            shutil.copytree(folder, self.dir / "evaluated" / f"{self.agent.updates:07d}", dirs_exist_ok=True)
         summary = evaluate(folder, EvalConfig.quick(seeds=(self.cfg.seed,), write=False))["summary"]
         scores = {k: summary[k] for k in QUICK_EVAL_KEYS if k in summary}
         self.log({"eval": scores})

@@ -162,6 +162,16 @@ def test_quick_evaluation_is_logged_and_keeps_the_best(tmp_path):
     evals = [line for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines() if '"eval"' in line]
     assert len(evals) == 1 and "standing/reward/zero_shot" in evals[0]
     assert model.load(tmp_path / "run" / "best").metadata["training"]["updates"] == 4
+    assert not (tmp_path / "run" / "evaluated").exists()
+
+
+def test_every_evaluated_checkpoint_can_be_kept_for_a_later_evaluation(tmp_path):
+    run = Run(tiny(tmp_path, total_updates=4, eval_every=2, keep_evaluated=True))
+    run.train()
+    kept = sorted((tmp_path / "run" / "evaluated").iterdir())
+    assert [p.name for p in kept] == ["0000002", "0000004"]
+    assert [model.load(p).metadata["training"]["updates"] for p in kept] == [2, 4]
+    assert (kept[0] / "inference_buffer.safetensors").exists()
 
 
 def test_warm_up_collects_random_actions_before_any_update_even_with_the_motions_loaded(tmp_path):

@@ -12,7 +12,9 @@ concurrent load every batch gets one.
 
 A lone small request, with nothing else outstanding, does not even go to the act lane: it runs on the event
 loop (`INLINE_MAX_ROWS`), after letting the requests already on the sockets reach the batcher (any that do make
-it a batch again). Bulk work never runs on the loop, so it still cannot delay control.
+it a batch again). Bulk work never runs on the loop, so it still cannot delay control. Those loop turns only buy
+something under concurrency: once `LONE_STREAK` requests in a row found no company, only one in `PROBE_EVERY`
+pays them, and the first that finds company turns them back on for every request.
 """
 
 from __future__ import annotations
@@ -35,6 +37,10 @@ INLINE_MAX_ROWS = 8
 # Loop turns a lone request waits before it runs inline: one for the event loop to poll the sockets, one for
 # the requests read there to reach the batcher. Any that did make it a batch.
 INLINE_YIELDS = 2
+# A lone closed loop (the common control client) then skips those turns (~0.02-0.04 ms a request) on all but one
+# request in PROBE_EVERY; under load a probe finds company within PROBE_EVERY requests and batching resumes.
+LONE_STREAK = 64
+PROBE_EVERY = 16
 
 
 @dataclass
@@ -64,6 +70,7 @@ class ActBatcher:
         self._queues: dict[bool, asyncio.Queue[_Pending]] = {}
         self._consumers: list[asyncio.Task] = []
         self._outstanding = 0  # requests queued or in a pass, both kinds
+        self._lone_streak = 0  # inline-sized requests in a row that found no company
 
     def start(self) -> None:
         for mean in (True, False):
@@ -80,6 +87,8 @@ class ActBatcher:
         """Actions (n x action_dim) for obs (n x obs_dim) with z (1 or n rows), checked by the caller."""
         others = self._outstanding
         self._outstanding += 1
+        if others:
+            self._lone_streak = 0
         try:
             if others == 0 and len(obs) <= self.inline_max_rows and await self._still_alone():
                 actions = self._forward([_Pending(obs, z, None)], mean)
@@ -92,10 +101,17 @@ class ActBatcher:
             self._outstanding -= 1
 
     async def _still_alone(self) -> bool:
-        """After the requests already read from the sockets had their turn: is this one still the only one?"""
+        """After the requests already read from the sockets had their turn: is this one still the only one?
+        (Without asking, on a lone streak's requests between probes.)"""
+        self._lone_streak += 1
+        if self._lone_streak > LONE_STREAK and self._lone_streak % PROBE_EVERY:
+            return True
         for _ in range(INLINE_YIELDS):
             await asyncio.sleep(0)
-        return self._outstanding == 1
+        alone = self._outstanding == 1
+        if not alone:
+            self._lone_streak = 0
+        return alone
 
     async def _collect(self, queue: asyncio.Queue[_Pending]) -> list[_Pending]:
         loop = asyncio.get_running_loop()

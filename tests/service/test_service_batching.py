@@ -148,3 +148,48 @@ def test_a_lone_small_request_runs_on_the_loop_and_a_large_one_on_the_act_lane(b
             lane.shutdown()
 
     asyncio.run(main())
+
+
+def test_a_lone_streak_skips_the_loop_turns_until_a_probe_finds_company(bfm):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from service.batching import INLINE_YIELDS, LONE_STREAK, PROBE_EVERY, ActBatcher
+
+    passes: list[int] = []
+    obs, z = f32(1, 67, 0), bfm.sample_z(1, torch.Generator().manual_seed(0)).numpy()
+
+    async def main() -> list[int]:
+        batcher = ActBatcher(
+            bfm, ThreadPoolExecutor(1), 0.01, 1000, on_batch=lambda requests, rows: passes.append(requests)
+        )
+        batcher.start()
+        ticks = 0
+
+        async def ticker() -> None:  # runs once per loop turn a request lets go by
+            nonlocal ticks
+            while True:
+                ticks += 1
+                await asyncio.sleep(0)
+
+        ticking = asyncio.create_task(ticker())
+        await asyncio.sleep(0)
+        try:
+            turns = []
+            for _ in range(LONE_STREAK + PROBE_EVERY):  # a lone closed loop
+                before = ticks
+                await batcher.act(obs, z, True)
+                turns.append(ticks - before)
+            passes.clear()
+            for _ in range(PROBE_EVERY + 3):  # then bursts of 3 at once (a probe last in its burst finds none)
+                await asyncio.gather(*(batcher.act(obs, z, True) for _ in range(3)))
+            return turns
+        finally:
+            ticking.cancel()
+            await batcher.stop()
+
+    turns = asyncio.run(main())
+    assert min(turns[:LONE_STREAK]) >= INLINE_YIELDS  # every request of the streak let the loop turn
+    assert turns[LONE_STREAK:].count(0) == PROBE_EVERY - 1  # then all but one probe ran at once
+    first_shared = next(i for i, requests in enumerate(passes) if requests > 1)
+    assert first_shared <= PROBE_EVERY  # a probe found company within PROBE_EVERY requests, then every burst shares
+    assert passes[first_shared + 1 :] == [3] * (len(passes) - first_shared - 1) and len(passes) > first_shared + 2

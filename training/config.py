@@ -49,6 +49,7 @@ class TrainConfig:
     lr_f: float = 1e-4
     lr_b: float = 1e-4
     lr_actor: float = 1e-4
+    freeze_normalizer: bool = False  # keep the obs normaliser's statistics as they start (a warm start's own)
     discount: float = 0.98
     ortho_coef: float = 100.0
     q_loss_coef: float = 0.1

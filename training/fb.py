@@ -176,7 +176,8 @@ class FBAgent:
         """One update of every part; `policy_pairs` (online obs and the z they were collected under) feed the
         discriminator, where there is one."""
         batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
-        self.update_normalizer(batch["obs"], batch["next_obs"])
+        if not self.cfg.freeze_normalizer:
+            self.update_normalizer(batch["obs"], batch["next_obs"])
         obs_n = self.normalize(batch["obs"])  # N x obs
         next_obs_n = self.normalize(batch["next_obs"])  # N x obs
         action = batch["action"]  # N x a

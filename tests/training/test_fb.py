@@ -47,6 +47,18 @@ def test_the_normaliser_sees_next_observations_too():
     torch.testing.assert_close(a.networks._obs_normalizer.running_mean, torch.full((10,), 0.02))
 
 
+def test_a_frozen_normaliser_keeps_the_statistics_it_started_with():
+    a = agent(freeze_normalizer=True)
+    before = {k: v.clone() for k, v in a.networks._obs_normalizer.state_dict().items()}
+    a.update(
+        {"obs": torch.zeros(256, 10), "action": torch.zeros(256, 4), "next_obs": torch.full((256, 10), 4.0)},
+        motions=None,
+        rng=__import__("numpy").random.default_rng(0),
+    )
+    for name, value in a.networks._obs_normalizer.state_dict().items():
+        torch.testing.assert_close(value, before[name])
+
+
 def test_target_f_is_bounded_by_its_reachable_norm():
     cfg = TrainConfig(z_dim=64, discount=0.98)
     bound = f_norm_bound(cfg)

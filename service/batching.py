@@ -108,10 +108,7 @@ class ActBatcher:
             return True
         for _ in range(INLINE_YIELDS):
             await asyncio.sleep(0)
-        alone = self._outstanding == 1
-        if not alone:
-            self._lone_streak = 0
-        return alone
+        return self._outstanding == 1  # any that came meanwhile found this one outstanding: streak reset
 
     async def _collect(self, queue: asyncio.Queue[_Pending]) -> list[_Pending]:
         loop = asyncio.get_running_loop()

@@ -105,11 +105,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("evaluations", nargs="+", type=Path, help="eval.json files, the current model's first")
     args = parser.parse_args(argv)
     evaluations = [json.loads(path.read_text()) for path in args.evaluations]
-    print(table(evaluations))
     try:
         index = chosen(evaluations)
-    except ValueError as error:
+    except ValueError as error:  # before any table: figures of different protocols side by side mislead
         parser.error(str(error))
+    print(table(evaluations))
     verdict = "keep the current model" if index == 0 else "ship it"
     print(f"\nBy the rule: {evaluations[index]['checkpoint']} ({verdict}).")
     return 0
